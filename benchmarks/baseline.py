@@ -21,7 +21,17 @@ STAGES = ("backproject", "pillarize", "network", "decode", "nms")
 
 
 def numpy_backproject(frame: DepthFrame, cfg: ModelConfig) -> np.ndarray:
+    """The grid's points at grid.pixel_stride, or at the first coarser stride whose points fit
+    grid.max_points (as runtime.backproject_within_capacity)."""
     stride = cfg.grid.pixel_stride
+    while True:
+        points = _numpy_backproject_at(frame, cfg, stride)
+        if len(points) <= cfg.grid.max_points:
+            return points
+        stride += 1
+
+
+def _numpy_backproject_at(frame: DepthFrame, cfg: ModelConfig, stride: int) -> np.ndarray:
     sampled = frame.depth[::stride, ::stride]
     v, u = np.nonzero(sampled)
     z = sampled[v, u].astype(np.float64) * frame.depth_scale
@@ -29,14 +39,14 @@ def numpy_backproject(frame: DepthFrame, cfg: ModelConfig) -> np.ndarray:
     i = frame.intrinsics
     optical = np.stack([z * (u - i.cx) / i.fx, z * (v - i.cy) / i.fy, z], axis=1)
     pts = optical @ (A_RECT_FROM_VEHICLE.T @ R_tilt(frame.mount).T).T + [0.0, 0.0, frame.mount.height_m]
-    if frame.image is not None:
+    if frame.image is not None and cfg.network.use_intensity:
         grey = cv2.cvtColor(frame.image, cv2.COLOR_BGR2GRAY)[v, u] / 255.0
     else:
         grey = np.zeros(len(pts))
     g = cfg.grid
     keep = ((pts[:, 0] >= g.x_range_m[0]) & (pts[:, 0] < g.x_range_m[1]) & (pts[:, 1] >= g.y_range_m[0])
             & (pts[:, 1] < g.y_range_m[1]) & (pts[:, 2] >= g.z_range_m[0]) & (pts[:, 2] < g.z_range_m[1]))
-    return np.column_stack([pts[keep], grey[keep]]).astype(np.float32)[: g.max_points]
+    return np.column_stack([pts[keep], grey[keep]]).astype(np.float32)
 
 
 def numpy_pillarize(points: np.ndarray, cfg: ModelConfig):

@@ -38,6 +38,7 @@ class BackprojectResult:
     n_valid_pixels: int  # sampled pixels with depth > 0
     n_cropped: int  # valid pixels outside the crop range
     n_dropped_capacity: int  # inside the range but past the buffer's capacity
+    stride: int = 1  # the pixel stride that was used
 
 
 def vehicle_from_optical_matrix(mount: Mount) -> np.ndarray:
@@ -131,4 +132,22 @@ def backproject_depth(
         float(intrinsics.cx), float(intrinsics.cy), M, float(mount.height_m), gray, has_gray,
         np.asarray(crop.lo, dtype=np.float64), np.asarray(crop.hi, dtype=np.float64), out,
     )
-    return BackprojectResult(out[:n], int(n_valid), int(n_cropped), int(n_over))
+    return BackprojectResult(out[:n], int(n_valid), int(n_cropped), int(n_over), int(stride))
+
+
+def backproject_within_capacity(depth: np.ndarray, intrinsics: Intrinsics, depth_scale: float, mount: Mount, *,
+                                out: np.ndarray, stride: int, crop: CropRange,
+                                image: np.ndarray | None = None) -> BackprojectResult:
+    """backproject_depth at `stride`, or at the next coarser stride whose points all fit `out`.
+
+    The buffer fills in row order, top row first, so an image larger than the model was trained
+    on would lose its bottom rows: the nearest ground, where a pothole matters most. A coarser
+    stride keeps the whole view instead, and for a similar field of view it also keeps the
+    angular sampling near the training camera's (1280x720 lands at the density 848x480 has
+    at stride 2).
+    """
+    while True:
+        result = backproject_depth(depth, intrinsics, depth_scale, mount, image=image, stride=stride, crop=crop, out=out)
+        if result.n_dropped_capacity == 0 or stride >= max(depth.shape):
+            return result
+        stride += 1

@@ -79,6 +79,9 @@ class AnchorSpec:
 class NetworkConfig:
     variant: str = "ago"
     use_pillar_z_offset: bool = True  # 10 point features (OpenPCDet's zp) instead of the paper's 9
+    # r, the registered image's grey value (DESIGN.md); False: r = 0 always, a geometry-only model
+    # that does not learn one renderer's or one camera's colours
+    use_intensity: bool = True
     pfn_channels: int = 64
     layer_nums: tuple[int, ...] = (3, 5, 5)
     layer_strides: tuple[int, ...] = (2, 2, 2)
@@ -88,6 +91,9 @@ class NetworkConfig:
     eca_k: int | None = 5  # explicit kernel size; None: from gamma and b
     eca_gamma: float = 1.0
     eca_b: float = 2.0
+
+    # Added after format 1 files were written: a file without them means their default.
+    ADDED_AFTER_FORMAT_1: typing.ClassVar[tuple[str, ...]] = ("use_intensity",)
 
     @property
     def has_eca(self) -> bool:
@@ -270,12 +276,12 @@ def _from_plain(cls, d, where: str):
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(d) - names)
-    missing = sorted(names - set(d))
+    missing = sorted(names - set(d) - set(getattr(cls, "ADDED_AFTER_FORMAT_1", ())))
     if unknown:
         raise AgoppError(f"{where}: unknown key(s) {unknown} in {cls.__name__}")
     if missing:
         raise AgoppError(f"{where}: missing key(s) {missing} in {cls.__name__}")
-    kwargs = {name: _coerce(hints[name], d[name], f"{where}.{name}") for name in names}
+    kwargs = {name: _coerce(hints[name], d[name], f"{where}.{name}") for name in names if name in d}
     return cls(**kwargs)
 
 

@@ -16,7 +16,7 @@ import numpy as np
 
 from .anchors import anchor_grid
 from .arrays import Detections, HeadMaps, Pillars
-from .backproject import CropRange, backproject_depth
+from .backproject import CropRange, backproject_depth, backproject_within_capacity
 from .config import ModelConfig
 from .decode import decode
 from .errors import AgoppError
@@ -34,8 +34,9 @@ class Detector:
         self.sessions = ModelSessions.open(model_dir, precision, threads)
         self.precision = precision
         self.config: ModelConfig = self.sessions.config
-        # None: the stride the model was trained with (grid.pixel_stride), as the trainer back-projects
-        self.pixel_stride = self.config.grid.pixel_stride if pixel_stride is None else pixel_stride
+        # None: the stride the model was trained with (grid.pixel_stride), coarser for an image whose
+        # points would overflow grid.max_points, as the trainer back-projects; an int forces it.
+        self.pixel_stride = pixel_stride
         # None: the config's deployment threshold; scoring AP wants a lower one (more of the curve)
         self.score_threshold = self.config.post.score_threshold if score_threshold is None else score_threshold
         g, n = self.config.grid, self.config.network
@@ -53,8 +54,13 @@ class Detector:
 
     def points_of(self, frame: DepthFrame) -> np.ndarray:
         """(N, 4) float32 vehicle-frame points inside the grid."""
-        return backproject_depth(frame.depth, frame.intrinsics, frame.depth_scale, frame.mount, image=frame.image,
-                                 stride=self.pixel_stride, crop=self._crop, out=self._points).points
+        args = (frame.depth, frame.intrinsics, frame.depth_scale, frame.mount)
+        image = frame.image if self.config.network.use_intensity else None
+        if self.pixel_stride is not None:
+            return backproject_depth(*args, image=image, stride=self.pixel_stride, crop=self._crop,
+                                     out=self._points).points
+        return backproject_within_capacity(*args, image=image, stride=self.config.grid.pixel_stride,
+                                           crop=self._crop, out=self._points).points
 
     def pillars_of(self, points: np.ndarray) -> Pillars:
         return pillarize(points, self.config.grid, self._pillars, self.config.network.use_pillar_z_offset)

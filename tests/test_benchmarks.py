@@ -10,7 +10,7 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from agopp.export.onnx import export_fp32  # noqa: E402
-from agopp.runtime.backproject import CropRange, backproject_depth  # noqa: E402
+from agopp.runtime.backproject import CropRange, backproject_within_capacity  # noqa: E402
 from agopp.runtime.cli import DEFAULT_MODEL_DIR  # noqa: E402
 from agopp.runtime.detector import Detector  # noqa: E402
 from agopp.runtime.pillars import PillarBuffers, pillarize  # noqa: E402
@@ -29,9 +29,12 @@ def test_numpy_preprocessing_equals_the_runtime(tiny_config):
     cfg = tiny_config
     frame = sample_frame()
     got_pts = numpy_backproject(frame, cfg)
-    want = backproject_depth(frame.depth, frame.intrinsics, frame.depth_scale, frame.mount, image=frame.image,
-                             stride=cfg.grid.pixel_stride, crop=CropRange.from_grid(cfg.grid),
-                             out=np.empty((cfg.grid.max_points, 4), np.float32)).points
+    result = backproject_within_capacity(frame.depth, frame.intrinsics, frame.depth_scale, frame.mount,
+                                         image=frame.image, stride=cfg.grid.pixel_stride,
+                                         crop=CropRange.from_grid(cfg.grid),
+                                         out=np.empty((cfg.grid.max_points, 4), np.float32))
+    assert result.stride > cfg.grid.pixel_stride  # this small grid's buffer needs the coarser stride
+    want = result.points
     np.testing.assert_allclose(got_pts, want, atol=1e-5)
     feats, cells, n_points = numpy_pillarize(want, cfg)
     p = pillarize(want, cfg.grid, PillarBuffers.allocate(cfg.grid, cfg.network.n_point_features), True)
@@ -98,3 +101,118 @@ def test_soak_reports_memory_and_latency_and_leaves_whole_outputs(tmp_path):
     cap = cv2.VideoCapture(str(tmp_path / "soak.mp4"))
     assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 12
     assert sorted(p.name for p in (tmp_path / "kitti").iterdir()) == [f"{i:06d}.txt" for i in range(8)]
+
+
+def test_ablation_table_scores_each_run_and_export_by_the_user_commands(tmp_path):
+    from agopp.trainer.evaluate import main as eval_main
+    from benchmarks import ablation
+
+    run = tmp_path / "ago"
+    run.mkdir()
+    (run / "model.pth").write_bytes((DEFAULT_MODEL_DIR / "model.pth").read_bytes())
+    (run / "log.json").write_text(json.dumps([{"epoch": 1, "seconds": 60.0, "val_mAP": None},
+                                              {"epoch": 2, "seconds": 60.0, "val_mAP": 12.5}]))
+    out, md = tmp_path / "ablation.json", tmp_path / "ablation.md"
+    assert ablation.main(["--data", SAMPLE, "--split", "train", "--run", f"ago={run}", "--model", str(DEFAULT_MODEL_DIR),
+                          "--json", str(out), "--markdown", str(md)]) == 0
+    got = json.loads(out.read_text())
+    names = [r["name"] for r in got["rows"]]
+    assert names[0] == "ago" and names[1].startswith("runtime fp32") and names[2].startswith("runtime int8")
+    assert got["rows"][0]["epochs"] == 2 and got["rows"][0]["train_minutes"] == 2.0
+    assert got["rows"][0]["val_mAP"] == {"2": 12.5}
+    assert got["rows"][0]["command"].startswith("agopp-eval --model ")
+    assert got["rows"][1]["command"].startswith("agopp-run --replay ")
+    # each row is what agopp-eval itself reports for that model
+    want = tmp_path / "want.json"
+    assert eval_main(["--model", str(run / "model.pth"), "--data", SAMPLE, "--split", "train", "--json", str(want),
+                      "--no-progress"]) == 0
+    assert got["rows"][0]["figures"] == json.loads(want.read_text())
+    # the runtime's fp32 export reproduces the PyTorch checkpoint it came from
+    assert got["rows"][1]["figures"]["mAP"] == pytest.approx(got["rows"][0]["figures"]["mAP"], abs=0.05)
+    table = md.read_text().splitlines()
+    assert table[0].startswith("| model |") and len([l for l in table if l.startswith("| ")]) == 4
+    assert ablation.main(["--data", SAMPLE, "--run", f"x={tmp_path / 'none'}"]) == 2
+
+
+def test_a_geometry_only_model_ignores_the_image_in_the_runtime_and_the_baseline(tmp_path, tiny_config):
+    import dataclasses
+
+    from agopp.runtime.config import with_overrides
+
+    cfg = with_overrides(tiny_config, ["network.use_intensity=false"])
+    model = spread_model(cfg)
+    export_fp32(model, cfg, tmp_path / "m")
+    torch.save({"model": model.state_dict(), "config": cfg.to_dict()}, tmp_path / "m" / "model.pth")
+    ours = Detector(tmp_path / "m")
+    frame = sample_frame(0)
+    assert frame.image is not None
+    with_image = ours.detect(frame)
+    points_with_image = ours.last_points.copy()
+    without = ours.detect(dataclasses.replace(frame, image=None))
+    assert len(with_image) > 0
+    np.testing.assert_array_equal(points_with_image[:, 3], 0.0)
+    np.testing.assert_array_equal(with_image.boxes, without.boxes)
+    np.testing.assert_array_equal(with_image.scores, without.scores)
+    # the baseline's numpy back-projection drops the image the same way
+    np.testing.assert_allclose(numpy_backproject(frame, cfg), points_with_image, atol=1e-4)
+    # the same weights reading the image's grey value see other points
+    lit = Detector(tmp_path / "m")
+    lit.config = tiny_config
+    lit.detect(frame)
+    assert lit.last_points[:, 3].max() > 0
+
+
+def test_box_errors_finds_a_known_vertical_shift(tmp_path):
+    import dataclasses
+
+    from agopp.runtime.kitti_io import read_imageset, read_labels, write_labels
+    from agopp.trainer.evaluate import load_gt_frame
+    from benchmarks.box_errors import box_errors
+
+    # predictions: the truth raised 5 cm (rect y points down), nothing else changed
+    ids = read_imageset(SAMPLE, "train")
+    for fid in ids:
+        labels = read_labels(Path(SAMPLE) / "training" / "label_2" / f"{fid}.txt")
+        write_labels(tmp_path / f"{fid}.txt", [dataclasses.replace(l, y=l.y - 0.05, score=0.9) for l in labels])
+    got = box_errors(Path(SAMPLE), "train", tmp_path, 0.1, 0.3, progress=False)
+    pot = got["classes"]["Pothole"]
+    assert pot["matched"] == pot["gt"] > 0
+    assert pot["errors"]["z"]["median"] == pytest.approx(0.05, abs=2e-4)
+    for name in ("x", "y", "dx", "dy", "dz", "heading"):
+        assert abs(pot["errors"][name]["median"]) < 1e-3 and pot["errors"][name]["mad"] < 1e-3
+    # same footprint, so 3D IoU = vertical IoU = (h - 0.05) / (h + 0.05) >= 0.5 exactly when h >= 0.15
+    heights = np.concatenate([
+        g.boxes[np.array([t == "Pothole" for t in g.types], bool) & ~g.ignored & (g.boxes[:, 0] <= 6.0), 5]
+        for g in (load_gt_frame(SAMPLE, fid)[0] for fid in ids)])
+    share = got["classes"]["Pothole"]["share_reaching_3d_iou_0.5"]
+    assert share["as predicted"] == pytest.approx(np.mean(heights >= 0.15), abs=1e-4)  # reported to 4 places
+    assert share["z, dz exact"] == 1.0 and share["heading, z, dz exact"] == 1.0
+    assert share["heading exact"] == share["as predicted"]
+    assert 0.0 < got["pothole_depth_seen"]["median"] <= 1.0
+
+
+def test_eca_weights_are_the_sigmoid_of_the_channel_means_convolved(tiny_config):
+    from agopp.trainer.data import FrameDataset, collate
+    from agopp.trainer.model import scatter_to_pseudo_image
+    from benchmarks.eca_weights import eca_weights, summarize
+
+    model = spread_model(tiny_config)  # the ago variant: ECA on the pseudo-image
+    ds = FrameDataset(SAMPLE, "train", tiny_config)
+    w = eca_weights(model, ds, batch_size=3, progress=False)
+    assert w.shape == (len(ds), tiny_config.network.pfn_channels)
+    # frame 1, by hand: channel means of its pseudo-image, cross-correlated with the kernel
+    b = collate([ds[1]])
+    with torch.no_grad():
+        pseudo = scatter_to_pseudo_image(model.pillar_net(b.features, b.n_points), b.cells, b.batch_index, 1,
+                                         *tiny_config.grid.shape)
+    m = pseudo.mean(dim=(2, 3))[0].numpy().astype(np.float64)
+    k = model.backbone_head.eca.conv.weight.detach().numpy().reshape(-1).astype(np.float64)
+    pad = len(k) // 2
+    padded = np.concatenate([np.zeros(pad), m, np.zeros(pad)])
+    want = 1 / (1 + np.exp(-np.array([padded[c:c + len(k)] @ k for c in range(len(m))])))
+    np.testing.assert_allclose(w[1], want, rtol=1e-5, atol=1e-6)
+    # a zero kernel weighs every channel of every frame 0.5: no spread at all
+    with torch.no_grad():
+        model.backbone_head.eca.conv.weight.zero_()
+    flat = summarize(eca_weights(model, ds, progress=False))
+    assert flat["mean"] == 0.5 and flat["std_across_frames"]["max"] == 0.0 and flat["std_across_channels"] == 0.0

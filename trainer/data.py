@@ -1,9 +1,11 @@
 """The training data: frames of the DATASET.md layout -> pillarized, target-assigned samples,
 built with the runtime's own back-projection and pillarization (one preprocessing for both).
 
-Per frame: calib + depth (+ image_2 for the intensity r when present) back-projected by
-runtime.backproject_depth at grid.pixel_stride, cropped to the grid (or velodyne/ID.bin, the
-cache, when use_velodyne and the file exists, cropped the same way); label_2 converted to
+Per frame: calib + depth (+ image_2 for the intensity r when present and network.use_intensity)
+back-projected by runtime.backproject_within_capacity at grid.pixel_stride (coarser only for an
+image whose points would overflow grid.max_points, as the runtime does), cropped to the grid (or
+velodyne/ID.bin, the cache, when use_velodyne and the file exists, cropped the same way; its r
+zeroed without network.use_intensity); label_2 converted to
 vehicle boxes, Pothole and Tree kept (other types only block ground-truth sampling). Then
 augmentation (training only), boxes whose centre left the grid dropped, runtime.pillarize,
 and anchor assignment (trainer/targets.py).
@@ -22,7 +24,7 @@ import torch
 from torch.utils.data import Dataset
 
 from agopp.runtime.anchors import anchor_classes, anchor_grid
-from agopp.runtime.backproject import CropRange, backproject_depth
+from agopp.runtime.backproject import CropRange, backproject_within_capacity
 from agopp.runtime.config import ModelConfig
 from agopp.runtime.errors import DataError
 from agopp.runtime.geometry import vehicle_box_from_label
@@ -95,16 +97,19 @@ def load_frame(root: str | Path, frame_id: str, cfg: ModelConfig, use_velodyne: 
     velodyne = training / "velodyne" / f"{frame_id}.bin"
     if use_velodyne and velodyne.is_file():
         points = crop_to_grid(read_velodyne(velodyne), cfg)
+        if not cfg.network.use_intensity:
+            points[:, 3] = 0.0
     else:
         depth = read_depth_png(training / "depth" / f"{frame_id}.png")
         image_path = training / "image_2" / f"{frame_id}.png"
-        image = read_image(image_path) if image_path.is_file() else None
+        image = read_image(image_path) if image_path.is_file() and cfg.network.use_intensity else None
         if image is not None and image.shape[:2] != depth.shape:
             raise DataError(image_path, f"image of {image.shape[1]}x{image.shape[0]} is not registered to the "
                             f"{depth.shape[1]}x{depth.shape[0]} depth image")
         out = np.empty((cfg.grid.max_points, 4), np.float32)
-        points = backproject_depth(depth, calib.intrinsics, calib.depth_scale, calib.mount, image=image,
-                                   stride=cfg.grid.pixel_stride, crop=CropRange.from_grid(cfg.grid), out=out).points.copy()
+        points = backproject_within_capacity(depth, calib.intrinsics, calib.depth_scale, calib.mount, image=image,
+                                             stride=cfg.grid.pixel_stride, crop=CropRange.from_grid(cfg.grid),
+                                             out=out).points.copy()
     labels = read_labels(training / "label_2" / f"{frame_id}.txt", allow_score=False)
     boxes = (vehicle_box_from_label(np.stack([l.hwl_xyz_ry for l in labels]), calib.mount).astype(np.float32)
              if labels else np.zeros((0, 7), np.float32))

@@ -2,7 +2,7 @@
 
     agopp-train --data ROOT --out RUN [--variant ago] [--config FILE] [--set k=v ...]
                 [--epochs N] [--batch-size B] [--lr LR] [--workers W] [--resume]
-                [--eval-every E] [--max-frames N] [--device cpu|cuda]
+                [--eval-every E] [--max-frames N] [--device cpu|cuda] [--init-from PTH]
     torchrun --nproc_per_node 2 -m agopp.trainer.train --data ROOT --out RUN ...
 
 AdamW (Adam with decoupled weight decay, as OpenPCDet's adam_onecycle; lr 3e-4, weight
@@ -51,7 +51,7 @@ from agopp.runtime.errors import AgoppError, ConfigMismatch, DataError
 from agopp.runtime.kitti_io import read_imageset
 
 from .augment import AugmentConfig
-from .checkpoint import checkpoint_dict, read_checkpoint, save_checkpoint, write_log
+from .checkpoint import checkpoint_dict, load_checkpoint_file, read_checkpoint, save_checkpoint, write_log
 from .data import FrameDataset, build_gt_database, collate
 from .evaluate import score_frames
 from .losses import detection_losses
@@ -121,6 +121,37 @@ class RunState:
 StepCallback = Callable[[int, int, dict], None]  # (epoch, step, loss floats)
 
 
+@dataclass(frozen=True)
+class InitWeights:
+    """The weights a warm-started run begins from: a state_dict and where it came from."""
+
+    state_dict: dict
+    path: str
+    epochs: int  # epochs the source run had completed
+
+
+def read_init_weights(path: Path, cfg_from_args: Callable[[ModelConfig], ModelConfig]) -> tuple[ModelConfig, InitWeights]:
+    """(the run's model config, the weights) from a checkpoint to start from. The run takes the
+    checkpoint's model config with the command line's changes (--config, --set, --variant),
+    which may change anything but the shapes of the weights (a fine-tune may, say, switch off
+    the intensity input; it may not widen a layer)."""
+    ckpt = load_checkpoint_file(path)
+    if not isinstance(ckpt, dict) or "model" not in ckpt or "config" not in ckpt:
+        raise AgoppError(f"{path}: not an agopp checkpoint (needs 'model' and 'config')")
+    saved_cfg = ModelConfig.from_dict(ckpt["config"], f"{path} config")
+    cfg = cfg_from_args(saved_cfg)
+    want = {k: tuple(v.shape) for k, v in AgoPointPillars(cfg).state_dict().items()}
+    have = {k: tuple(v.shape) for k, v in ckpt["model"].items()}
+    if want != have:
+        try:
+            require_same_config(saved_cfg, cfg, str(path), "the command line")
+        except ConfigMismatch as e:
+            raise ConfigMismatch(f"{e}: its weights do not fit this run's model") from None
+        key = sorted(set(want) ^ set(have) or {k for k in want if want[k] != have[k]})[0]
+        raise AgoppError(f"{path}: its weights do not fit its own config's model ({key})")
+    return cfg, InitWeights(ckpt["model"], str(path), int(ckpt.get("epoch", 0)))
+
+
 # ---------------------------------------------------------------- distributed
 
 
@@ -174,13 +205,17 @@ def _split_exists(root: Path, split: str) -> bool:
 
 
 def run_training(data_root: str | Path, run_dir: str | Path, cfg: ModelConfig, tcfg: TrainConfig, *,
-                 resume_from: dict | None = None, device: str = "cpu", progress: bool = True,
-                 on_step: StepCallback | None = None) -> AgoPointPillars:
+                 resume_from: dict | None = None, init_from: InitWeights | None = None, device: str = "cpu",
+                 progress: bool = True, on_step: StepCallback | None = None) -> AgoPointPillars:
     """Train cfg's model on data_root's train split into run_dir; returns the (unwrapped) model.
 
     resume_from: a checkpoint dict (read_checkpoint) whose config and train config equal
     cfg and tcfg; training continues after its last completed epoch.
+    init_from: weights of an earlier run of the same model config to start from (a warm
+    start: the optimizer, schedule and epoch count start afresh).
     """
+    if resume_from is not None and init_from is not None:
+        raise AgoppError("a run either resumes its own checkpoint or starts from another's weights, not both")
     from tqdm import tqdm
 
     data_root, run_dir = Path(data_root), Path(run_dir)
@@ -216,6 +251,8 @@ def run_training(data_root: str | Path, run_dir: str | Path, cfg: ModelConfig, t
     state = RunState()
     if resume_from is not None:
         model.load_state_dict(resume_from["model"], strict=True)
+    elif init_from is not None:
+        model.load_state_dict(init_from.state_dict, strict=True)
     net = DistributedDataParallel(model, device_ids=[local] if device == "cuda" else None) if world > 1 else model
     optimizer = torch.optim.AdamW(model.parameters(), lr=tcfg.lr, weight_decay=tcfg.weight_decay, betas=(0.9, 0.99))
     scheduler = _make_scheduler(optimizer, tcfg, len(loader))
@@ -229,6 +266,9 @@ def run_training(data_root: str | Path, run_dir: str | Path, cfg: ModelConfig, t
         if "cuda" in rng and torch.cuda.is_available():
             torch.cuda.set_rng_state_all(rng["cuda"])
     n_classes = len(cfg.classes)
+    # where the weights came from, carried through resumes: {"path", "epochs"} or None
+    started_from = resume_from.get("init_from") if resume_from is not None else (
+        {"path": init_from.path, "epochs": init_from.epochs} if init_from is not None else None)
 
     # 3. Epochs: train, then (rank 0) evaluate, log and checkpoint.
     for epoch in range(state.epoch, tcfg.epochs):
@@ -271,6 +311,8 @@ def run_training(data_root: str | Path, run_dir: str | Path, cfg: ModelConfig, t
             if is_best:
                 state.best_map = row["val_mAP"]
             ckpt = checkpoint_dict(model, cfg, tcfg, optimizer, scheduler, state.epoch, state.history, state.best_map)
+            if started_from is not None:
+                ckpt["init_from"] = started_from
             save_checkpoint(run_dir / "model.pth", ckpt)
             if is_best:
                 save_checkpoint(run_dir / "best.pth", ckpt)
@@ -309,6 +351,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-augment", action="store_true", help="no flips, rotations, scaling or pasted objects")
     p.add_argument("--seed", type=int)
     p.add_argument("--resume", action="store_true", help="continue RUN/model.pth with its configs and state")
+    p.add_argument("--init-from", type=Path, metavar="PTH",
+                   help="start from another run's weights (same model config) with a fresh optimizer and schedule")
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     return p
@@ -342,8 +386,9 @@ def _apply_train_sets(d: dict, assignments: list[str]) -> dict:
     return d
 
 
-def configs_from_args(args) -> tuple[ModelConfig, TrainConfig, dict | None]:
-    """(model config, train config, checkpoint to resume or None) from the command line."""
+def configs_from_args(args) -> tuple[ModelConfig, TrainConfig, dict | None, InitWeights | None]:
+    """(model config, train config, checkpoint to resume or None, weights to start from or None)
+    from the command line."""
     run_dir: Path = args.out
 
     def model_config(base: ModelConfig) -> ModelConfig:
@@ -355,6 +400,9 @@ def configs_from_args(args) -> tuple[ModelConfig, TrainConfig, dict | None]:
         return cfg
 
     overrides = _train_overrides(args)
+    init_from = getattr(args, "init_from", None)
+    if args.resume and init_from is not None:
+        raise AgoppError("--resume continues RUN/model.pth; --init-from starts a new run: pass one of them")
     if args.resume:
         ckpt = read_checkpoint(run_dir / "model.pth")
         saved_cfg = ModelConfig.from_dict(ckpt["config"], f"{run_dir / 'model.pth'} config")
@@ -368,12 +416,16 @@ def configs_from_args(args) -> tuple[ModelConfig, TrainConfig, dict | None]:
             if tcfg.to_dict()[k] != v and k not in RESUMABLE_CHANGES:
                 raise ConfigMismatch(f"{run_dir / 'model.pth'} was trained with {k}={v}, the command line asks "
                                      f"for {tcfg.to_dict()[k]}; a resumed run keeps its training settings")
-        return saved_cfg, tcfg, ckpt
+        return saved_cfg, tcfg, ckpt, None
     if (run_dir / "model.pth").exists():
         raise AgoppError(f"{run_dir / 'model.pth'} exists: pass --resume to continue it, or choose another --out")
     d = _apply_train_sets(TrainConfig().to_dict(), args.train_set)
     d.update(overrides)
-    return model_config(ModelConfig()), TrainConfig.from_dict(d, "the command line"), None
+    tcfg = TrainConfig.from_dict(d, "the command line")
+    if init_from is not None:
+        cfg, weights = read_init_weights(init_from, model_config)
+        return cfg, tcfg, None, weights
+    return model_config(ModelConfig()), tcfg, None, None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -381,12 +433,12 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.device == "cuda" and not torch.cuda.is_available():
             raise AgoppError("--device cuda: no CUDA device is available to torch")
-        cfg, tcfg, ckpt = configs_from_args(args)
+        cfg, tcfg, ckpt, init_weights = configs_from_args(args)
         if ckpt is not None and ckpt["epoch"] >= tcfg.epochs:
             print(f"{args.out / 'model.pth'} already completed {ckpt['epoch']} of {tcfg.epochs} epochs", file=sys.stderr)
             return 0
         args.out.mkdir(parents=True, exist_ok=True)
-        run_training(args.data, args.out, cfg, tcfg, resume_from=ckpt, device=args.device,
+        run_training(args.data, args.out, cfg, tcfg, resume_from=ckpt, init_from=init_weights, device=args.device,
                      progress=not args.no_progress)
     except KeyboardInterrupt:
         print(f"\ninterrupted: {args.out / 'model.pth'} holds the last completed epoch; --resume continues it",

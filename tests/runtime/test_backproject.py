@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from agopp.runtime.backproject import CropRange, backproject_depth
+from agopp.runtime.backproject import CropRange, backproject_depth, backproject_within_capacity
 from agopp.runtime.geometry import Intrinsics, Mount, pixel_from_vehicle
 from reference import backproject as ref
 
@@ -85,3 +85,47 @@ def test_crop_is_half_open():
     keep = backproject_depth(depth, intr, 0.001, mount, crop=CropRange((2.0, -1, 0), (3.0, 1, 2)))
     drop = backproject_depth(depth, intr, 0.001, mount, crop=CropRange((1.0, -1, 0), (2.0, 1, 2)))
     assert len(keep.points) == 1 and len(drop.points) == 0 and drop.n_cropped == 1
+
+
+
+def test_backproject_within_capacity_takes_the_next_stride_that_keeps_the_nearest_ground():
+    from agopp.runtime.detector import synthetic_ground_frame
+
+    frame = synthetic_ground_frame(width=640, height=400)  # ground from about 1.4 m out
+    args = (frame.depth, frame.intrinsics, frame.depth_scale, frame.mount)
+    crop = CropRange((0.0, -4.8, -0.8), (6.4, 4.8, 3.2))
+    everything = backproject_depth(*args, stride=1, crop=crop)
+    cap = 20000
+    # at stride 2 the buffer overflows and the bottom rows, the nearest ground, are lost
+    cut = backproject_depth(*args, stride=2, crop=crop, out=np.empty((cap, 4), np.float32))
+    assert cut.n_dropped_capacity > 0
+    assert cut.points[:, 0].min() > everything.points[:, 0].min() + 0.5
+    got = backproject_within_capacity(*args, stride=2, crop=crop, out=np.empty((cap, 4), np.float32))
+    assert got.n_dropped_capacity == 0 and got.stride > 2
+    finer = backproject_depth(*args, stride=got.stride - 1, crop=crop, out=np.empty((cap, 4), np.float32))
+    assert finer.n_dropped_capacity > 0  # the smallest stride that fits
+    same = backproject_depth(*args, stride=got.stride, crop=crop)
+    np.testing.assert_array_equal(got.points, same.points)
+    assert got.points[:, 0].min() < everything.points[:, 0].min() + 0.05
+    # a frame that fits keeps the stride asked for
+    roomy = backproject_within_capacity(*args, stride=2, crop=crop, out=np.empty((len(everything.points), 4), np.float32))
+    assert roomy.stride == 2
+    np.testing.assert_array_equal(roomy.points, backproject_depth(*args, stride=2, crop=crop).points)
+
+
+def test_detector_keeps_the_nearest_ground_of_an_image_larger_than_it_was_trained_on():
+    from agopp.runtime.cli import DEFAULT_MODEL_DIR
+    from agopp.runtime.detector import Detector, synthetic_ground_frame
+
+    frame = synthetic_ground_frame(width=1696, height=960)  # 4x the pixels of 848x480
+    detector = Detector(DEFAULT_MODEL_DIR, "fp32", threads=1)
+    g = detector.config.grid
+    detector.detect(frame)
+    near = detector.last_points[:, 0].min()
+    everything = backproject_depth(frame.depth, frame.intrinsics, frame.depth_scale, frame.mount, stride=1,
+                                   crop=CropRange.from_grid(g)).points
+    assert len(detector.last_points) <= g.max_points
+    assert near < everything[:, 0].min() + 0.05
+    forced = Detector(DEFAULT_MODEL_DIR, "fp32", threads=1, pixel_stride=g.pixel_stride)
+    forced.detect(frame)  # an explicit stride is kept, and this image overflows it
+    assert forced.last_points[:, 0].min() > near + 0.5

@@ -42,6 +42,19 @@ def test_unknown_and_missing_keys_refused():
         ModelConfig.from_dict(d)
 
 
+def test_a_format_1_file_without_later_fields_takes_their_defaults():
+    d = ModelConfig().to_dict()
+    del d["network"]["use_intensity"]  # written before the field existed
+    assert ModelConfig.from_dict(d).network.use_intensity is True
+    off = with_overrides(ModelConfig(), ["network.use_intensity=false"])
+    assert ModelConfig.from_json(off.to_json()).network.use_intensity is False
+    with pytest.raises(ConfigMismatch, match="network.use_intensity=True, .* has False"):
+        require_same_config(ModelConfig(), off, "a", "b")
+    del d["network"]["use_pillar_z_offset"]  # only the listed late fields may be absent
+    with pytest.raises(AgoppError, match="missing key.*use_pillar_z_offset"):
+        ModelConfig.from_dict(d)
+
+
 def test_overrides():
     cfg = with_overrides(ModelConfig(), ["grid.pillar_size_m=0.04", "network.variant=pointpillars"])
     assert cfg.grid.pillar_size_m == 0.04 and cfg.network.variant == "pointpillars"

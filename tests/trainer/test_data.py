@@ -65,6 +65,9 @@ def test_other_types_are_kept_apart_and_image_gives_intensity(root, cfg, tmp_pat
     f = load_frame(r, "000000", cfg)
     assert len(f.gt_boxes) == len(labels) and len(f.other_boxes) == 1
     np.testing.assert_allclose(f.points[:, 3], 200 / 255, atol=1e-6)
+    geometry_only = with_overrides(cfg, ["network.use_intensity=false"])  # the image is not read at all
+    np.testing.assert_array_equal(load_frame(r, "000000", geometry_only).points[:, 3], 0.0)
+    np.testing.assert_array_equal(load_frame(r, "000000", geometry_only).points[:, :3], f.points[:, :3])
     write_image(t / "image_2" / "000000.png", image[:10])
     with pytest.raises(DataError, match="not registered"):
         load_frame(r, "000000", cfg)
@@ -78,6 +81,9 @@ def test_velodyne_cache_is_read_and_cropped(root, cfg, tmp_path):
     pts = np.array([[1.0, 0.0, 0.1, 0.5], [7.0, 0.0, 0.1, 0.5], [2.0, -5.0, 0.0, 0.0], [3.0, 1.0, 3.5, 0.0]], np.float32)
     write_velodyne(r / "training" / "velodyne" / "000002.bin", pts)
     np.testing.assert_array_equal(load_frame(r, "000002", cfg, use_velodyne=True).points, pts[:1])
+    geometry_only = with_overrides(cfg, ["network.use_intensity=false"])
+    np.testing.assert_array_equal(load_frame(r, "000002", geometry_only, use_velodyne=True).points,
+                                  np.array([[1.0, 0.0, 0.1, 0.0]], np.float32))
     assert len(load_frame(r, "000002", cfg, use_velodyne=False).points) > 100
 
 

@@ -111,6 +111,46 @@ def test_cli_refusals(tiny_dataset, tmp_path, capsys):
     assert "trained with lr=0.0003" in capsys.readouterr().err
 
 
+def test_init_from_starts_with_the_source_weights_and_a_fresh_schedule(tiny_dataset, tmp_path, capsys):
+    cfg = tiny_model_config()
+    run_training(tiny_dataset, tmp_path / "src", cfg, tiny_train_config(epochs=2, augment=None), progress=False)
+    src = read_checkpoint(tmp_path / "src" / "model.pth")
+    # the CLI takes the source's model config; an lr this small moves no weight measurably,
+    # so the warm-started run's weights are the source's and a fresh run's are not
+    args = ["--data", str(tiny_dataset), "--no-progress", "--workers", "0", "--epochs", "1", "--batch-size", "2",
+            "--no-augment", "--lr", "1e-12", "--init-from", str(tmp_path / "src" / "model.pth")]
+    assert main(args + ["--out", str(tmp_path / "warm")]) == 0
+    warm = read_checkpoint(tmp_path / "warm" / "model.pth")
+    assert ModelConfig.from_dict(warm["config"]) == cfg
+    assert warm["epoch"] == 1 and len(warm["history"]) == 1 and warm["train"]["lr"] == 1e-12
+    assert warm["init_from"] == {"path": str(tmp_path / "src" / "model.pth"), "epochs": 2}
+    weights = [k for k, v in src["model"].items() if v.dtype.is_floating_point and "running" not in k]
+    assert max(float((warm["model"][k] - src["model"][k]).abs().max()) for k in weights) < 1e-8
+    fresh_args = [a for a in args if a != str(tmp_path / "src" / "model.pth") and a != "--init-from"]
+    for flag in ("--set", "grid.pixel_stride=1", "--set", "network.pfn_channels=16", "--set", "network.layer_nums=[1,1,1]",
+                 "--set", "network.layer_channels=[16,32,64]", "--set", "network.up_channels=[16,16,16]",
+                 "--set", "grid.x_range_m=[0.0,4.48]", "--set", "grid.y_range_m=[-2.24,2.24]"):
+        fresh_args.append(flag)
+    assert main(fresh_args + ["--out", str(tmp_path / "fresh")]) == 0
+    fresh = read_checkpoint(tmp_path / "fresh" / "model.pth")
+    assert max(float((fresh["model"][k] - src["model"][k]).abs().max()) for k in weights) > 1e-3
+    assert "init_from" not in fresh
+    capsys.readouterr()
+    # a change that keeps the weights' shapes is the fine-tune's to make
+    assert main(args + ["--out", str(tmp_path / "gray"), "--set", "network.use_intensity=false"]) == 0
+    gray = read_checkpoint(tmp_path / "gray" / "model.pth")
+    assert ModelConfig.from_dict(gray["config"]) == with_overrides(cfg, ["network.use_intensity=false"])
+    # refusals: weights that do not fit the model asked for, both flags at once, no such file
+    assert main(args + ["--out", str(tmp_path / "x"), "--variant", "pointpillars"]) == 2
+    assert ("network.variant=ago, the command line has pointpillars: its weights do not fit this run's model"
+            in capsys.readouterr().err)
+    assert main(args + ["--out", str(tmp_path / "warm"), "--resume"]) == 2
+    assert "pass one of them" in capsys.readouterr().err
+    assert main(args[:-1] + [str(tmp_path / "none.pth"), "--out", str(tmp_path / "y")]) == 2
+    assert "none.pth: not a loadable checkpoint" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
+
+
 def test_agopp_eval_model_scores_a_checkpoint(tiny_dataset, tmp_path, capsys):
     from agopp.trainer import evaluate
 
