@@ -114,7 +114,7 @@ def test_ablation_table_scores_each_run_and_export_by_the_user_commands(tmp_path
                                               {"epoch": 2, "seconds": 60.0, "val_mAP": 12.5}]))
     out, md = tmp_path / "ablation.json", tmp_path / "ablation.md"
     assert ablation.main(["--data", SAMPLE, "--split", "train", "--run", f"ago={run}", "--model", str(DEFAULT_MODEL_DIR),
-                          "--json", str(out), "--markdown", str(md)]) == 0
+                          "--no-image", "--json", str(out), "--markdown", str(md)]) == 0
     got = json.loads(out.read_text())
     names = [r["name"] for r in got["rows"]]
     assert names[0] == "ago" and names[1].startswith("runtime fp32") and names[2].startswith("runtime int8")
@@ -129,8 +129,18 @@ def test_ablation_table_scores_each_run_and_export_by_the_user_commands(tmp_path
     assert got["rows"][0]["figures"] == json.loads(want.read_text())
     # the runtime's fp32 export reproduces the PyTorch checkpoint it came from
     assert got["rows"][1]["figures"]["mAP"] == pytest.approx(got["rows"][0]["figures"]["mAP"], abs=0.05)
+    # without image_2 the frames are the same and the model's r input is 0 throughout
+    blind_pred = tmp_path / "blind_pred"
+    from agopp.runtime.cli import main as run_main
+    blind = ablation.without_images(Path(SAMPLE), tmp_path / "w")
+    assert not (blind / "training" / "image_2").exists() and (blind / "training" / "depth").is_dir()
+    assert run_main(["--replay", str(blind), "--split", "train", "--precision", "fp32", "--score-threshold", "0.1",
+                     "--kitti-out", str(blind_pred)]) == 0
+    assert eval_main(["--data", SAMPLE, "--split", "train", "--pred", str(blind_pred), "--json", str(want)]) == 0
+    assert got["rows"][1]["no_image"]["figures"] == json.loads(want.read_text())
     table = md.read_text().splitlines()
-    assert table[0].startswith("| model |") and len([l for l in table if l.startswith("| ")]) == 4
+    assert table[0].startswith("| model |") and "no image_2" in table[0]
+    assert len([l for l in table if l.startswith("| ")]) == 4
     assert ablation.main(["--data", SAMPLE, "--run", f"x={tmp_path / 'none'}"]) == 2
 
 

@@ -130,6 +130,22 @@ def test_cli_refuses_bad_input_with_one_line(tmp_path, capsys):
     assert "error: " in capsys.readouterr().err
 
 
+def test_resolution_renders_the_same_field_of_view_at_another_size(tmp_path, capsys):
+    root = tmp_path / "r"
+    assert main(["--out", str(root), "--frames", "1", "--seed", "3", "--resolution", "212x120", "--workers", "1",
+                 "--velodyne", "none", "--quiet"]) == 0
+    depth = read_depth_png(root / "training" / "depth" / "000000.png")
+    k = read_calib(root / "training" / "calib" / "000000.txt").intrinsics
+    cam = camera_by_name("gemini335l")
+    assert depth.shape == (120, 212)
+    assert k.fx == pytest.approx(106 / math.tan(math.radians(cam.hfov_deg) / 2), rel=1e-6)
+    assert (k.cx, k.cy) == pytest.approx((105.5, 59.5))
+    capsys.readouterr()
+    assert main(["--out", str(tmp_path / "x"), "--frames", "1", "--seed", "3", "--resolution", "212by120"]) == 2
+    assert "--resolution '212by120': expected WxH" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
+
+
 def test_preview_writes_one_png_per_frame(tmp_path):
     out = tmp_path / "prev"
     assert main(["preview", str(SAMPLE), "--frames", "000000,000001", "--out", str(out)]) == 0

@@ -1,6 +1,6 @@
 """agopp-synth: write a simulated orchard dataset (DATASET.md layout), or preview one.
 
-    agopp-synth --out ROOT --frames N --seed S [--camera gemini335l|oakd] [--split 8:1:1]
+    agopp-synth --out ROOT --frames N --seed S [--camera gemini335l|oakd] [--resolution WxH] [--split 8:1:1]
                 [--workers W] [--velodyne full|grid|none]
     agopp-synth preview ROOT [--frames 000000,000003] [--out DIR]
 """
@@ -23,6 +23,8 @@ def _generate_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", type=int, required=True, help="number of frames")
     p.add_argument("--seed", type=int, required=True, help="frame i is drawn from (seed, i)")
     p.add_argument("--camera", default="gemini335l", choices=sorted(CAMERAS))
+    p.add_argument("--resolution", metavar="WxH", help="render at this size instead of the camera's own "
+                   "(same field of view; e.g. 1280x800, the Gemini 335L's other depth mode)")
     p.add_argument("--split", default="8:1:1", help="train:val:test ratios, frames in order (default 8:1:1)")
     p.add_argument("--workers", type=int, default=None, help="worker processes (default: CPU cores)")
     p.add_argument("--velodyne", default="grid", choices=("full", "grid", "none"),
@@ -45,6 +47,11 @@ def _run_generate(argv: list[str]) -> int:
 
     args = _generate_parser().parse_args(argv)
     camera = camera_by_name(args.camera)
+    if args.resolution:
+        w, sep, h = args.resolution.lower().partition("x")
+        if not (sep and w.isdigit() and h.isdigit()):
+            raise AgoppError(f"--resolution {args.resolution!r}: expected WxH, e.g. 1280x800")
+        camera = camera.resized(int(w), int(h))
     split = parse_split(args.split)
     t0 = time.perf_counter()
     summaries = generate_dataset(args.out, args.frames, args.seed, camera, split, args.workers, args.velodyne,
