@@ -3,7 +3,7 @@ same commands a user runs.
 
     python -m benchmarks.ablation --data ROOT [--split test] --run NAME=RUN_DIR [--run ...]
                                   [--model MODEL_DIR] [--hz-json docs/bench_hz.json] [--no-image]
-                                  [--json OUT] [--markdown OUT.md]
+                                  [--json OUT] [--markdown OUT.md] [--png OUT.png]
 
 For each --run: `agopp-eval --model RUN_DIR/best.pth` (the epoch with the best val mAP; the
 run's own model.pth when it has no best.pth), plus the run's val mAP at each evaluated epoch
@@ -131,6 +131,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-image", action="store_true", help="also score every row on the frames without image_2")
     p.add_argument("--json", type=Path, help="write the figures and commands here")
     p.add_argument("--markdown", type=Path, help="write the table here")
+    p.add_argument("--png", type=Path, help="plot the runs' loss and val mAP curves here")
     return p
 
 
@@ -150,6 +151,10 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         runs.append((name, run_dir, ckpt))
     hz = json.loads(args.hz_json.read_text())["hz"] if args.hz_json else None
+    if args.png and runs:
+        from agopp.trainer.plots import plot_runs
+
+        plot_runs({name: json.loads((run_dir / "log.json").read_text()) for name, run_dir, _ in runs}, args.png)
     rows = []
     with tempfile.TemporaryDirectory(prefix="agopp_ablation_") as tmp:
         work = Path(tmp)

@@ -110,11 +110,12 @@ def test_ablation_table_scores_each_run_and_export_by_the_user_commands(tmp_path
     run = tmp_path / "ago"
     run.mkdir()
     (run / "model.pth").write_bytes((DEFAULT_MODEL_DIR / "model.pth").read_bytes())
-    (run / "log.json").write_text(json.dumps([{"epoch": 1, "seconds": 60.0, "val_mAP": None},
-                                              {"epoch": 2, "seconds": 60.0, "val_mAP": 12.5}]))
+    (run / "log.json").write_text(json.dumps([{"epoch": 1, "seconds": 60.0, "val_mAP": None, "loss_total": 2.0},
+                                              {"epoch": 2, "seconds": 60.0, "val_mAP": 12.5, "loss_total": 1.5}]))
     out, md = tmp_path / "ablation.json", tmp_path / "ablation.md"
     assert ablation.main(["--data", SAMPLE, "--split", "train", "--run", f"ago={run}", "--model", str(DEFAULT_MODEL_DIR),
-                          "--no-image", "--json", str(out), "--markdown", str(md)]) == 0
+                          "--no-image", "--json", str(out), "--markdown", str(md), "--png", str(tmp_path / "r.png")]) == 0
+    assert (tmp_path / "r.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     got = json.loads(out.read_text())
     names = [r["name"] for r in got["rows"]]
     assert names[0] == "ago" and names[1].startswith("runtime fp32") and names[2].startswith("runtime int8")

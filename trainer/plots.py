@@ -39,3 +39,28 @@ def plot_losses(history: list[dict], path: str | Path) -> None:
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png")
     plt.close(fig)
+
+
+def plot_runs(histories: dict[str, list[dict]], path: str | Path) -> None:
+    """Several runs side by side: each run's total loss (left) and val mAP where evaluated (right)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (loss_ax, map_ax) = plt.subplots(1, 2, figsize=(10, 4), dpi=100)
+    for name, history in histories.items():
+        epochs = [row["epoch"] for row in history]
+        line, = loss_ax.plot(epochs, [row["loss_total"] for row in history], label=name)
+        evaluated = [(row["epoch"], row["val_mAP"]) for row in history if row.get("val_mAP") is not None]
+        if evaluated:
+            map_ax.plot(*zip(*evaluated), marker="o", color=line.get_color(), label=name)
+    loss_ax.set(xlabel="epoch", ylabel="total loss (epoch mean)", yscale="log")
+    map_ax.set(xlabel="epoch", ylabel="val mAP, 3D AP@0.5 (%)")
+    for ax in (loss_ax, map_ax):
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png")
+    plt.close(fig)
