@@ -34,6 +34,27 @@ class Candidates:
     anchor_index: np.ndarray
 
 
+@dataclass(frozen=True)
+class DecodeBuffers:
+    """decode()'s scratch and output arrays for one anchor grid, allocated once (the Detector
+    keeps one): per anchor the candidate index, label and score; per candidate the outputs."""
+
+    cand_index: np.ndarray  # (N,) int64
+    cand_label: np.ndarray  # (N,) int32
+    cand_score: np.ndarray  # (N,) float64
+    boxes: np.ndarray  # (K, 7) float32
+    scores: np.ndarray  # (K,) float32
+    labels: np.ndarray  # (K,) int32
+    anchor_index: np.ndarray  # (K,) int64
+
+    @classmethod
+    def allocate(cls, n_anchors: int, max_candidates: int) -> "DecodeBuffers":
+        k = min(int(max_candidates), int(n_anchors))
+        return cls(np.empty(n_anchors, np.int64), np.empty(n_anchors, np.int32), np.empty(n_anchors, np.float64),
+                   np.empty((k, 7), np.float32), np.empty(k, np.float32), np.empty(k, np.int32),
+                   np.empty(k, np.int64))
+
+
 @njit(cache=True)
 def _decode_kernel(cls, box, dirs, anchors, n_classes, score_threshold, max_candidates, dir_offset,
                    cand_index, cand_label, cand_score, out_boxes, out_scores, out_labels, out_index):
@@ -109,9 +130,11 @@ def _check_map(name: str, arr, want: tuple[int, ...]) -> np.ndarray:
 
 
 def decode(head_maps: HeadMaps, anchors: np.ndarray, n_classes: int, score_threshold: float,
-           max_candidates: int) -> Candidates:
+           max_candidates: int, buffers: DecodeBuffers | None = None) -> Candidates:
     """One frame's HeadMaps (numpy float32, batch 1) + anchors (fy, fx, A, 7) float32 -> Candidates.
-    n_classes is C, len(ModelConfig.classes); the cls map must have A*C channels."""
+    n_classes is C, len(ModelConfig.classes); the cls map must have A*C channels. With
+    `buffers` (DecodeBuffers.allocate for these anchors and max_candidates) nothing is
+    allocated and the Candidates are views into them, valid until the next call."""
     if anchors.dtype != np.float32 or anchors.ndim != 4 or anchors.shape[3] != BOX_CODE_SIZE:
         raise ValueError(f"anchors must be (fy, fx, A, 7) float32, got {anchors.dtype} {anchors.shape}")
     fy, fx, A, _ = anchors.shape
@@ -120,14 +143,14 @@ def decode(head_maps: HeadMaps, anchors: np.ndarray, n_classes: int, score_thres
     dirs = _check_map("dir", head_maps.dir, (1, A * N_DIR_BINS, fy, fx))
     n_anchors = fy * fx * A
     k_max = min(int(max_candidates), n_anchors)
-    out_boxes = np.empty((k_max, 7), np.float32)
-    out_scores = np.empty(k_max, np.float32)
-    out_labels = np.empty(k_max, np.int32)
-    out_index = np.empty(k_max, np.int64)
+    b = buffers if buffers is not None else DecodeBuffers.allocate(n_anchors, k_max)
+    if len(b.cand_index) != n_anchors or len(b.scores) != k_max:
+        raise ValueError(f"decode buffers are for {len(b.cand_index)} anchors and {len(b.scores)} candidates, "
+                         f"this call has {n_anchors} and {k_max}")
     k = _decode_kernel(cls, box, dirs, np.ascontiguousarray(anchors), int(n_classes), float(score_threshold), k_max,
-                       DIR_OFFSET_RAD, np.empty(n_anchors, np.int64), np.empty(n_anchors, np.int32),
-                       np.empty(n_anchors, np.float64), out_boxes, out_scores, out_labels, out_index)
-    return Candidates(out_boxes[:k], out_scores[:k], out_labels[:k], out_index[:k])
+                       DIR_OFFSET_RAD, b.cand_index, b.cand_label, b.cand_score, b.boxes, b.scores, b.labels,
+                       b.anchor_index)
+    return Candidates(b.boxes[:k], b.scores[:k], b.labels[:k], b.anchor_index[:k])
 
 
 def postprocess(head_maps: HeadMaps, anchors: np.ndarray, post: PostprocessConfig,

@@ -18,7 +18,7 @@ from .anchors import anchor_grid
 from .arrays import Detections, HeadMaps, Pillars
 from .backproject import CropRange, backproject_depth, backproject_within_capacity
 from .config import ModelConfig
-from .decode import decode
+from .decode import DecodeBuffers, decode
 from .errors import AgoppError
 from .frames import DepthFrame
 from .geometry import Intrinsics, Mount
@@ -46,6 +46,7 @@ class Detector:
         self._pseudo_image = np.zeros((1, n.pfn_channels, ny, nx), np.float32)
         self._crop = CropRange.from_grid(g)
         self.anchors = anchor_grid(self.config)
+        self._decode = DecodeBuffers.allocate(int(np.prod(self.anchors.shape[:3])), self.config.post.max_candidates)
         self.timer = StageTimer()
         # The last frame's points (N, 4), a view into the buffer valid until the next frame: the overlay draws it.
         self.last_points = self._points[:0]
@@ -96,7 +97,8 @@ class Detector:
         with t("backbone_head"):
             maps = self.head_maps(pseudo)
         with t("decode"):
-            cand = decode(maps, self.anchors, len(self.config.classes), self.score_threshold, post.max_candidates)
+            cand = decode(maps, self.anchors, len(self.config.classes), self.score_threshold, post.max_candidates,
+                          self._decode)
         with t("nms"):
             keep = rotated_nms(cand.boxes, cand.scores, cand.labels, post.nms_iou, post.max_candidates,
                                post.max_detections)

@@ -8,7 +8,7 @@ import pytest
 
 from agopp.runtime.anchors import anchor_grid, encode_boxes
 from agopp.runtime.arrays import HeadMaps
-from agopp.runtime.decode import decode, postprocess
+from agopp.runtime.decode import DecodeBuffers, decode, postprocess
 from reference import decode as reference
 
 
@@ -42,6 +42,20 @@ def test_decode_matches_reference(seed, max_candidates, tiny_config):
     np.testing.assert_array_equal(got.labels, labels)
     np.testing.assert_allclose(got.scores, scores, rtol=1e-6)
     np.testing.assert_allclose(got.boxes, boxes, atol=2e-6)
+
+
+def test_reused_buffers_give_the_same_candidates_as_fresh_ones(tiny_config):
+    anchors = anchor_grid(tiny_config)
+    buffers = DecodeBuffers.allocate(int(np.prod(anchors.shape[:3])), 200)
+    for seed in (1, 2, 1):  # a second frame overwrites the first's scratch, and the third repeats the first
+        maps = random_maps(seed, tiny_config)
+        fresh = decode(maps, anchors, 2, 0.3, 200)
+        reused = decode(maps, anchors, 2, 0.3, 200, buffers)
+        assert reused.boxes.base is buffers.boxes or reused.boxes is buffers.boxes
+        for name in ("boxes", "scores", "labels", "anchor_index"):
+            np.testing.assert_array_equal(getattr(reused, name), getattr(fresh, name))
+    with pytest.raises(ValueError, match="decode buffers are for"):
+        decode(random_maps(0, tiny_config), anchors, 2, 0.3, 100, buffers)
 
 
 def test_decode_recovers_encoded_box_and_heading_from_the_bin(tiny_config):
