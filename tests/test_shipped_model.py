@@ -4,7 +4,6 @@ scores what the PyTorch checkpoint scores on the same frames."""
 import json
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from agopp.runtime.cli import DEFAULT_MODEL_DIR, SAMPLE_DIR, default_precision
