@@ -61,6 +61,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--precision", choices=("fp32", "int8"), default=None,
                    help="default: int8 when the model directory has it, else fp32")
     p.add_argument("--threads", type=int, default=None, help="onnxruntime threads (default: all cores)")
+    p.add_argument("--pixel-stride", type=int, default=None, metavar="S",
+                   help="back-project every S-th pixel (default: the model's grid.pixel_stride, coarser for an "
+                        "image whose points would not fit grid.max_points)")
     p.add_argument("--score-threshold", type=float, default=None,
                    help="keep boxes scoring above this (default: the model's post.score_threshold; "
                         "use 0.1 for --kitti-out files that agopp-eval scores, as agopp-eval --model does)")
@@ -170,7 +173,10 @@ def make_detector(args: argparse.Namespace):
 
     model_dir = Path(args.model) if args.model else DEFAULT_MODEL_DIR
     precision = args.precision or default_precision(model_dir)
-    return Detector(model_dir, precision=precision, threads=args.threads, score_threshold=args.score_threshold)
+    if args.pixel_stride is not None and args.pixel_stride < 1:
+        raise AgoppError(f"--pixel-stride must be >= 1, got {args.pixel_stride}")
+    return Detector(model_dir, precision=precision, threads=args.threads, score_threshold=args.score_threshold,
+                    pixel_stride=args.pixel_stride)
 
 
 class Sinks:

@@ -67,6 +67,24 @@ def test_replay_writes_jsonl_and_kitti_files(dataset, model_dir, tmp_path, capsy
     assert "3 frames" in out and "backbone_head" in out
 
 
+def test_pixel_stride_forces_the_back_projection_stride(dataset, model_dir, tmp_path, capsys):
+    from agopp.runtime.detector import Detector
+    from agopp.runtime.sources.replay import open_replay
+
+    assert run("--replay", dataset, "--split", "test", "--model", model_dir, "--precision", "fp32", "--pixel-stride", "3",
+               "--jsonl", tmp_path / "s3.jsonl") == 0
+    got = json.loads((tmp_path / "s3.jsonl").read_text().splitlines()[0])["detections"]
+    frame = next(iter(open_replay(dataset, "test")))
+    want = Detector(model_dir, "fp32", pixel_stride=3).detect(frame)
+    assert len(got) == len(want) > 0
+    np.testing.assert_allclose([d["box"] for d in got], want.boxes, atol=1e-4)
+    default = Detector(model_dir, "fp32").detect(frame)
+    assert len(default) != len(want) or not np.allclose(default.boxes, want.boxes, atol=1e-4)
+    capsys.readouterr()
+    assert run("--replay", dataset, "--model", model_dir, "--pixel-stride", "0") == 2
+    assert "--pixel-stride must be >= 1" in capsys.readouterr().err
+
+
 def test_depth_folder_replay_with_mount(tmp_path, model_dir, capsys):
     frame = synthetic_ground_frame(96, 64)
     folder = tmp_path / "rec"
