@@ -26,7 +26,7 @@ import numpy as np
 from agopp.runtime.geometry import points_in_boxes_mask
 from agopp.runtime.iou import bev_iou_matrix, iou3d_matrix
 from agopp.runtime.kitti_io import read_imageset
-from agopp.trainer.evaluate import CLASS_NAMES, MAX_X_M, frame_cloud, load_gt_frame, load_pred_frame
+from agopp.trainer.evaluate import CLASS_NAMES, MAX_X_M, load_gt_frame_and_cloud, load_pred_frame
 
 from .report import emit_json
 
@@ -107,7 +107,7 @@ def box_errors(root: Path, split: str, pred_dir: Path, min_score: float, match_i
     per_class = {c: ([], [], []) for c in CLASS_NAMES}
     seen, distance = [], []
     for fid in tqdm(read_imageset(root, split), desc="frames", unit="frame", disable=not progress, file=sys.stderr):
-        gt, calib = load_gt_frame(root, fid)
+        gt, calib, cloud = load_gt_frame_and_cloud(root, fid)
         pr = load_pred_frame(pred_dir, fid, calib)
         ignored = gt.ignored if gt.ignored is not None else np.zeros(len(gt.boxes), bool)
         for c in CLASS_NAMES:
@@ -121,7 +121,7 @@ def box_errors(root: Path, split: str, pred_dir: Path, min_score: float, match_i
             per_class[c][1].append(p[best] if len(p) else np.zeros_like(g))
             per_class[c][2].append(bev)
             if c == "Pothole" and len(g):
-                seen.append(depth_seen(g, frame_cloud(root, fid, calib)))
+                seen.append(depth_seen(g, cloud))
                 distance.append(g[:, 0])
     report = {"data": str(root), "split": split, "pred": str(pred_dir), "min_score": min_score,
               "match_iou": match_iou, "classes": {}}

@@ -30,13 +30,12 @@ def eca_weights(model, dataset: FrameDataset, batch_size: int = 4, progress: boo
     from tqdm import tqdm
 
     eca = getattr(model.backbone_head, "eca", None)
-    if eca is None or not hasattr(eca, "conv"):
+    if eca is None or not hasattr(eca, "channel_weights"):
         raise AgoppError(f"the model's variant {model.cfg.network.variant!r} has no ECA")
     seen: list[np.ndarray] = []
 
     def keep(module, inputs, output):
-        w = torch.sigmoid(module.conv(inputs[0].mean(dim=(2, 3))[:, None, :]))[:, 0, :]
-        seen.append(w.detach().numpy())
+        seen.append(module.channel_weights(inputs[0]).detach().numpy())
 
     handle = eca.register_forward_hook(keep)
     model.eval()

@@ -25,13 +25,13 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from agopp.runtime.atomic_files import atomic_path
 from agopp.runtime.cli import DEFAULT_MODEL_DIR, SAMPLE_DIR
 from agopp.runtime.config import with_overrides
 from agopp.runtime.detector import Detector
 from agopp.runtime.frames import DepthFrame
 from agopp.runtime.geometry import Intrinsics
 from agopp.runtime.sources.replay import DatasetReplay
+from agopp.trainer.plots import pyplot, save_figure
 
 from .report import emit_json
 
@@ -104,10 +104,7 @@ def grid_model(cfg, pillar_size_m: float, out_dir: Path) -> Path:
 
 
 def plot(results: dict, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
     rows = results["points"]
@@ -132,9 +129,7 @@ def plot(results: dict, path: Path) -> None:
     b.legend()
     b.grid(alpha=0.3)
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, dpi=110)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -22,13 +22,13 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from agopp.runtime.atomic_files import atomic_path
 from agopp.runtime.cli import DEFAULT_MODEL_DIR, SAMPLE_DIR, default_precision
 from agopp.runtime.detector import Detector
 from agopp.runtime.sinks.jsonl import JsonlSink, detections_to_json
 from agopp.runtime.sinks.kitti import KittiSink
 from agopp.runtime.sinks.overlay import VideoSink, render_overlay
 from agopp.runtime.sources.replay import DatasetReplay
+from agopp.trainer.plots import pyplot, save_figure
 
 from .report import emit_json
 
@@ -88,10 +88,7 @@ def soak(data: Path, split: str | None, n_frames: int, out_dir: Path, model_dir:
 
 
 def plot(result: dict, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     rss, lat = result["_series"]["rss_mb"], result["_series"]["latency_ms"]
     fig, (a, b) = plt.subplots(2, 1, figsize=(9, 5), sharex=True)
@@ -109,9 +106,7 @@ def plot(result: dict, path: Path) -> None:
     b.legend()
     b.grid(alpha=0.3)
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=100)
-    plt.close(fig)
+    save_figure(fig, path, dpi=100)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -123,6 +123,13 @@ def _boxes_from_labels(labels, calib: Calib) -> np.ndarray:
 
 def load_gt_frame(root: str | Path, frame_id: str) -> tuple[FrameBoxes, Calib]:
     """label_2, calib and cloud of one frame -> (ground truth with rule 2 decided, its calib)."""
+    gt, calib, _ = load_gt_frame_and_cloud(root, frame_id)
+    return gt, calib
+
+
+def load_gt_frame_and_cloud(root: str | Path, frame_id: str) -> tuple[FrameBoxes, Calib, np.ndarray]:
+    """load_gt_frame and the cloud (N, 4) it decided rule 2 with (empty when no box is of a
+    scored class, as then none was read)."""
     training = Path(root) / "training"
     calib = read_calib(training / "calib" / f"{frame_id}.txt")
     labels = read_labels(training / "label_2" / f"{frame_id}.txt", allow_score=False)
@@ -130,7 +137,7 @@ def load_gt_frame(root: str | Path, frame_id: str) -> tuple[FrameBoxes, Calib]:
     types = [l.type for l in labels]
     needs_cloud = any(t in CLASS_NAMES for t in types)
     cloud = frame_cloud(root, frame_id, calib) if needs_cloud else np.zeros((0, 4), np.float32)
-    return gt_frame(frame_id, boxes, types, cloud), calib
+    return gt_frame(frame_id, boxes, types, cloud), calib, cloud
 
 
 def load_pred_frame(pred_dir: str | Path, frame_id: str, calib: Calib) -> FrameBoxes:

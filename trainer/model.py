@@ -86,11 +86,13 @@ class ECA(nn.Module):
         super().__init__()
         self.conv = nn.Conv1d(1, 1, kernel_size, padding=kernel_size // 2, bias=False)
 
+    def channel_weights(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, C, H, W) -> (B, C): each channel's weight for each frame."""
+        return torch.sigmoid(self.conv(x.mean(dim=(2, 3))[:, None, :]))[:, 0, :]
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """(B, C, H, W) -> (B, C, H, W)."""
-        w = x.mean(dim=(2, 3))[:, None, :]  # (B, 1, C)
-        w = torch.sigmoid(self.conv(w))[:, 0, :, None, None]  # (B, C, 1, 1)
-        return x * w
+        return x * self.channel_weights(x)[:, :, None, None]
 
 
 def _conv_bn_relu(c_in: int, c_out: int, stride: int) -> list[nn.Module]:

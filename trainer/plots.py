@@ -1,4 +1,5 @@
-"""The training run's loss curves as a PNG (matplotlib, no display needed)."""
+"""Figures as PNGs (matplotlib, no display needed): a training run's loss curves, several runs
+side by side, and the two helpers the benchmarks' plots share."""
 
 from __future__ import annotations
 
@@ -9,13 +10,27 @@ from agopp.runtime.atomic_files import atomic_path
 LOSS_CURVES = (("loss_total", "total"), ("loss_box", "box"), ("loss_cls", "class"), ("loss_dir", "direction"))
 
 
-def plot_losses(history: list[dict], path: str | Path) -> None:
-    """history: one dict per epoch with 'epoch' and LOSS_CURVES' keys (epoch means), and
-    'val_mAP' where evaluated -> a PNG of the four losses (log scale) and the val mAP."""
+def pyplot():
+    """matplotlib.pyplot on the Agg backend: figures for files, no display needed."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    return plt
+
+
+def save_figure(fig, path: str | Path, dpi: float | None = None) -> None:
+    """Write fig as a PNG at path atomically (the old file or the whole new one), then close it."""
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=dpi)
+    pyplot().close(fig)
+
+
+def plot_losses(history: list[dict], path: str | Path) -> None:
+    """history: one dict per epoch with 'epoch' and LOSS_CURVES' keys (epoch means), and
+    'val_mAP' where evaluated -> a PNG of the four losses (log scale) and the val mAP."""
+    plt = pyplot()
 
     epochs = [row["epoch"] for row in history]
     fig, ax = plt.subplots(figsize=(7, 4.2), dpi=100)
@@ -36,17 +51,12 @@ def plot_losses(history: list[dict], path: str | Path) -> None:
         labels.append(line.get_label())
     ax.legend(handles, labels, loc="upper right", fontsize=8)
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png")
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def plot_runs(histories: dict[str, list[dict]], path: str | Path) -> None:
     """Several runs side by side: each run's total loss (left) and val mAP where evaluated (right)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, (loss_ax, map_ax) = plt.subplots(1, 2, figsize=(10, 4), dpi=100)
     for name, history in histories.items():
@@ -61,6 +71,4 @@ def plot_runs(histories: dict[str, list[dict]], path: str | Path) -> None:
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png")
-    plt.close(fig)
+    save_figure(fig, path)
