@@ -9,7 +9,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from agopp.runtime.errors import AgoppError
@@ -135,12 +135,25 @@ def test_depth_png_random_bytes(tmp_path, blob):
 
 @FUZZ
 @given(st.integers(0, 2**31 - 1), st.integers(0, 2**31 - 1), st.sampled_from([1, 8, 16]), st.sampled_from([0, 2, 4]))
+@example(1, 1, 16, 0)  # decodes: the case a CI run drew
+@example(10000, 10000, 16, 0)
 def test_depth_png_hostile_headers(tmp_path, width, height, bit_depth, colour):
     """A header claiming 10000x10000 (or 2^31 x 2^31) pixels is refused before any decoding."""
     path = tmp_path / "d.png"
     path.write_bytes(png_header_only(width, height, bit_depth, colour))
-    with pytest.raises(AgoppError):
-        read_depth_png(path)  # its data can never fill what the header claims
+    channels = {0: 1, 2: 3, 4: 2}[colour]
+    needed = height * (1 + -(-width * bit_depth * channels // 8))  # filter byte + packed pixels, per row
+    if needed > 10:  # the 10 zero bytes of data can never fill what the header claims
+        with pytest.raises(AgoppError):
+            read_depth_png(path)
+        return
+    # a tiny header the data does fill (1x1 16-bit grey, say) is a real image of zeros
+    try:
+        depth = read_depth_png(path)
+    except AgoppError as e:
+        assert str(path) in str(e)  # the wrong kind of image, named
+    else:
+        assert depth.shape == (height, width) and depth.dtype == np.uint16 and not depth.any()
 
 
 @pytest.mark.parametrize("shape, dtype", [((1, 1), np.uint16), ((1, 1), np.uint8), ((3, 3, 3), np.uint8),
