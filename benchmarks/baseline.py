@@ -17,7 +17,7 @@ from agopp.runtime.config import ModelConfig
 from agopp.runtime.frames import DepthFrame
 from agopp.runtime.geometry import A_RECT_FROM_VEHICLE, R_tilt
 
-STAGES = ("backproject", "pillarize", "network", "decode", "nms")
+STAGES = ("backproject", "pillarize", "network", "decode", "nms", "pothole_heights")
 
 
 def numpy_backproject(frame: DepthFrame, cfg: ModelConfig) -> np.ndarray:
@@ -142,6 +142,30 @@ def plain_nms(boxes, scores, labels, cfg: ModelConfig) -> np.ndarray:
     return np.array(keep, np.int64)
 
 
+def numpy_pothole_heights(boxes: np.ndarray, labels: np.ndarray, points: np.ndarray, pothole_label: int,
+                          cfg: ModelConfig) -> np.ndarray:
+    """runtime.pothole_heights in numpy, box by box over the whole cloud."""
+    from agopp.runtime.pothole_heights import MIN_DEPTH_M, MIN_INSIDE_POINTS, MIN_RING_POINTS
+
+    out = np.array(boxes, np.float64).reshape(-1, 7)
+    p = np.asarray(points, np.float64)
+    for i in np.flatnonzero(np.asarray(labels) == pothole_label):
+        x, y, z, dx, dy, dz, heading = out[i]
+        ox, oy = p[:, 0] - x, p[:, 1] - y
+        u = np.abs(np.cos(heading) * ox + np.sin(heading) * oy) / (dx / 2)
+        v = np.abs(-np.sin(heading) * ox + np.cos(heading) * oy) / (dy / 2)
+        r = np.maximum(u, v)
+        inside = r <= 1.0
+        ring = (r > 1.0) & (r <= cfg.post.pothole_rim_ring)
+        if ring.sum() < MIN_RING_POINTS or inside.sum() < MIN_INSIDE_POINTS:
+            continue
+        top = np.percentile(p[ring, 2], cfg.post.pothole_rim_percentile)
+        bottom = min(z - dz / 2, p[inside, 2].min())
+        if top - bottom >= MIN_DEPTH_M:
+            out[i, 2], out[i, 5] = (top + bottom) / 2, top - bottom
+    return out.astype(np.float32)
+
+
 class BaselineDetector:
     """The same weights, the way an OpenPCDet user would run them on a CPU."""
 
@@ -177,4 +201,9 @@ class BaselineDetector:
         lap("decode")
         keep = plain_nms(boxes, scores, labels, self.config)
         lap("nms")
-        return boxes[keep], scores[keep], labels[keep], times
+        boxes, scores, labels = boxes[keep], scores[keep], labels[keep]
+        if self.config.post.pothole_heights_from_points:
+            pothole = self.config.classes.index("Pothole") if "Pothole" in self.config.classes else -1
+            boxes = numpy_pothole_heights(boxes, labels, points, pothole, self.config)
+        lap("pothole_heights")
+        return boxes, scores, labels, times

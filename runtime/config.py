@@ -143,6 +143,21 @@ class PostprocessConfig:
     max_candidates: int = 1000  # top-K before NMS
     nms_iou: float = 0.2  # BEV IoU above which the lower-scored box of a class is suppressed
     max_detections: int = 64  # cap after NMS
+    # Pothole z and dz measured in the cloud around and inside the box (runtime/pothole_heights.py)
+    pothole_heights_from_points: bool = True
+    pothole_rim_ring: float = 1.2  # the ring 1 < r <= this, r in units of the box's half sizes
+    pothole_rim_percentile: float = 95.0  # of the ring's z: the box's top
+
+    # Added after format 1 files were written: a file without them means their default.
+    ADDED_AFTER_FORMAT_1: typing.ClassVar[tuple[str, ...]] = (
+        "pothole_heights_from_points", "pothole_rim_ring", "pothole_rim_percentile")
+
+    def validate(self) -> "PostprocessConfig":
+        if not self.pothole_rim_ring > 1.0:
+            raise AgoppError(f"post.pothole_rim_ring must be > 1 (a ring outside the box), got {self.pothole_rim_ring}")
+        if not 0.0 <= self.pothole_rim_percentile <= 100.0:
+            raise AgoppError(f"post.pothole_rim_percentile must be in [0, 100], got {self.pothole_rim_percentile}")
+        return self
 
 
 def default_anchors() -> tuple[AnchorSpec, ...]:
@@ -180,6 +195,7 @@ class ModelConfig:
             raise AgoppError(f"config format_version {self.format_version} is not {FORMAT_VERSION}")
         self.grid.validate()
         self.network.validate()
+        self.post.validate()
         names = tuple(a.class_name for a in self.anchors)
         if names != self.classes:
             raise AgoppError(f"anchors are for classes {names}, config classes are {self.classes}")

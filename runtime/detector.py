@@ -4,7 +4,7 @@
     detections = detector.detect(frame)       # DepthFrame -> Detections (a fresh copy)
 
 Stages, each timed under its fixed name: backproject -> pillarize -> pfn -> scatter ->
-backbone_head -> decode -> nms. Buffers are allocated once here; a stage's output is a view
+backbone_head -> decode -> nms -> pothole_heights. Buffers are allocated once here; a stage's output is a view
 into them and lasts until the next frame.
 """
 
@@ -24,6 +24,7 @@ from .frames import DepthFrame
 from .geometry import Intrinsics, Mount
 from .nms import rotated_nms
 from .pillars import PillarBuffers, pillarize, scatter
+from .pothole_heights import pothole_heights_from_points
 from .sessions import ModelSessions
 from .timing import StageTimer
 
@@ -47,6 +48,8 @@ class Detector:
         self._crop = CropRange.from_grid(g)
         self.anchors = anchor_grid(self.config)
         self._decode = DecodeBuffers.allocate(int(np.prod(self.anchors.shape[:3])), self.config.post.max_candidates)
+        self._ring_z = np.empty(g.max_points, np.float64)
+        self._pothole_label = self.config.classes.index("Pothole") if "Pothole" in self.config.classes else -1
         self.timer = StageTimer()
         # The last frame's points (N, 4), a view into the buffer valid until the next frame: the overlay draws it.
         self.last_points = self._points[:0]
@@ -102,8 +105,13 @@ class Detector:
         with t("nms"):
             keep = rotated_nms(cand.boxes, cand.scores, cand.labels, post.nms_iou, post.max_candidates,
                                post.max_detections)
+        with t("pothole_heights"):
+            boxes, labels = cand.boxes[keep], cand.labels[keep]
+            if post.pothole_heights_from_points:
+                boxes, _ = pothole_heights_from_points(boxes, labels, points, self._pothole_label, post.pothole_rim_ring,
+                                                       post.pothole_rim_percentile, self._ring_z)
         stage_ms = t.end_frame()
-        return Detections(cand.boxes[keep].copy(), cand.labels[keep].copy(), cand.scores[keep].copy(),
+        return Detections(np.ascontiguousarray(boxes, np.float32), labels.copy(), cand.scores[keep].copy(),
                           frame.frame_id, stage_ms)
 
     def detect_depth(self, depth: np.ndarray, intrinsics: Intrinsics, mount: Mount, depth_scale: float = 0.001,
@@ -120,6 +128,8 @@ class Detector:
         # that call here, not on the first real frame with boxes.
         boxes = np.array([[2.0, 0.0, 0.5, 1.0, 1.0, 1.0, 0.0], [2.1, 0.0, 0.5, 1.0, 1.0, 1.0, 0.1]], np.float32)
         rotated_nms(boxes, np.array([0.9, 0.8], np.float32), np.zeros(2, np.int32), 0.5, 10, 10)
+        pothole_heights_from_points(boxes, np.zeros(2, np.int32), np.zeros((8, 4), np.float32), 0,
+                                    ring_buffer=self._ring_z)
         self.timer.reset()
 
 

@@ -8,7 +8,7 @@ from contextlib import contextmanager
 
 import numpy as np
 
-STAGES = ("backproject", "pillarize", "pfn", "scatter", "backbone_head", "decode", "nms")
+STAGES = ("backproject", "pillarize", "pfn", "scatter", "backbone_head", "decode", "nms", "pothole_heights")
 
 
 class StageTimer:

@@ -4,7 +4,8 @@ The head maps go through the runtime's own decode and rotated NMS (runtime.decod
 so a checkpoint is scored exactly as the vehicle would post-process it, except the score
 threshold: AP needs the low-score tail of the precision-recall curve, so scoring keeps
 candidates above EVAL_SCORE_THRESHOLD (OpenPCDet's SCORE_THRESH for evaluation) instead of
-the deployment threshold in ModelConfig.post.
+the deployment threshold in ModelConfig.post. Pothole heights are then measured in each frame's
+cloud (runtime.pothole_heights) where the config asks for it, as the runtime Detector does.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from agopp.runtime.arrays import HeadMaps
 from agopp.runtime.config import ModelConfig
 from agopp.runtime.decode import postprocess
 from agopp.runtime.errors import AgoppError
+from agopp.runtime.pothole_heights import pothole_heights_from_points
 
 from .checkpoint import load_checkpoint_file
 from .data import FrameDataset, collate
@@ -63,6 +65,7 @@ def predict_dataset(model: AgoPointPillars, cfg: ModelConfig, dataset: FrameData
     anchors = anchor_grid(cfg)
     post = dataclasses.replace(cfg.post, score_threshold=score_threshold)
     loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=workers, collate_fn=collate)
+    pothole_label = cfg.classes.index("Pothole") if "Pothole" in cfg.classes else -1
     frames: list[FrameBoxes] = []
     try:
         for batch in tqdm(loader, desc="predicting", unit="batch", disable=not progress, file=sys.stderr):
@@ -72,7 +75,14 @@ def predict_dataset(model: AgoPointPillars, cfg: ModelConfig, dataset: FrameData
                 one = HeadMaps(np.ascontiguousarray(cls[b:b + 1]), np.ascontiguousarray(box[b:b + 1]),
                                np.ascontiguousarray(dirs[b:b + 1]))
                 det = postprocess(one, anchors, post, frame_id)
-                frames.append(FrameBoxes.from_detections(frame_id, det.boxes, det.labels, det.scores, cfg.classes))
+                boxes = det.boxes
+                if post.pothole_heights_from_points and len(boxes):
+                    # the frame as the runtime sees it: not augmented, cropped to the grid
+                    f = dataset.frame(len(frames))
+                    assert f.frame_id == frame_id, (f.frame_id, frame_id)
+                    boxes, _ = pothole_heights_from_points(boxes, det.labels, f.points, pothole_label,
+                                                           post.pothole_rim_ring, post.pothole_rim_percentile)
+                frames.append(FrameBoxes.from_detections(frame_id, boxes, det.labels, det.scores, cfg.classes))
     finally:
         model.train(was_training)
     return frames

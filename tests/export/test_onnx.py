@@ -1,6 +1,7 @@
 """agopp-export: graph names and shapes, the config in the metadata, parity with PyTorch,
 refusals at load, and the runtime's detections against the PyTorch model's."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -16,6 +17,7 @@ from agopp.runtime.decode import postprocess  # noqa: E402
 from agopp.runtime.detector import Detector, synthetic_ground_frame  # noqa: E402
 from agopp.runtime.errors import AgoppError, ConfigMismatch  # noqa: E402
 from agopp.runtime.sessions import CONFIG_KEY, ModelSessions  # noqa: E402
+from benchmarks.baseline import numpy_pothole_heights  # noqa: E402
 from tiny_models import spread_model, zero_frame_like  # noqa: E402
 
 
@@ -80,8 +82,10 @@ def test_truncated_or_missing_model_refused(exported, tmp_path):
 
 
 def torch_detections(model, cfg, detector, frame):
-    """The PyTorch model on the same pillars, decoded by the runtime's postprocess."""
-    pillars = detector.pillars_of(detector.points_of(frame))
+    """The PyTorch model on the same pillars, decoded by the runtime's postprocess, Pothole heights
+    measured by the numpy twin of the baseline."""
+    points = detector.points_of(frame).copy()
+    pillars = detector.pillars_of(points)
     with torch.no_grad():
         vectors = model.pillar_net(torch.from_numpy(pillars.features.copy()), torch.from_numpy(pillars.n_points.copy()))
         ny, nx = cfg.grid.shape
@@ -90,7 +94,9 @@ def torch_detections(model, cfg, detector, frame):
         pseudo[0, :, cells[:, 0], cells[:, 1]] = vectors.T
         maps = model.backbone_head(pseudo)
     head = HeadMaps(*(m.numpy() for m in maps))
-    return postprocess(head, detector.anchors, cfg.post)
+    det = postprocess(head, detector.anchors, cfg.post)
+    boxes = numpy_pothole_heights(det.boxes, det.labels, points, cfg.classes.index("Pothole"), cfg)
+    return dataclasses.replace(det, boxes=boxes)
 
 
 @pytest.mark.parametrize("seed", range(3))
@@ -105,7 +111,7 @@ def test_runtime_detections_match_pytorch(tmp_path, tiny_config, seed):
     np.testing.assert_array_equal(got.labels, want.labels)
     np.testing.assert_allclose(got.boxes, want.boxes, atol=1e-3)
     np.testing.assert_allclose(got.scores, want.scores, atol=1e-4)
-    assert set(got.stage_ms) == {"backproject", "pillarize", "pfn", "scatter", "backbone_head", "decode", "nms", "total"}
+    assert set(got.stage_ms) == {"backproject", "pillarize", "pfn", "scatter", "backbone_head", "decode", "nms", "pothole_heights", "total"}
 
 
 def test_empty_frame_gives_no_detections(exported):

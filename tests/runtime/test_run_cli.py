@@ -56,7 +56,7 @@ def test_replay_writes_jsonl_and_kitti_files(dataset, model_dir, tmp_path, capsy
     assert [l["frame"] for l in lines] == ["000000", "000001", "000002"]
     for l in lines:
         assert set(l) == {"frame", "t", "detections", "timings_ms", "rows", "potholes"}
-        assert set(l["timings_ms"]) >= {"backproject", "pillarize", "pfn", "scatter", "backbone_head", "decode", "nms"}
+        assert set(l["timings_ms"]) >= {"backproject", "pillarize", "pfn", "scatter", "backbone_head", "decode", "nms", "pothole_heights"}
         for d in l["detections"]:
             assert d["class"] in ("Pothole", "Tree") and len(d["box"]) == 7 and 0 < d["score"] <= 1
     assert lines[0]["detections"] and lines[1]["detections"] == []  # the frame with no depth has no boxes
