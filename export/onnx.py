@@ -123,6 +123,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="int8 activation signedness (weights are always s8); u8 is faster on most x86 CPUs")
     p.add_argument("--quantize-pfn", action="store_true",
                    help="quantize the pillar net too (default: int8 backbone_head, fp32 pillar net, which is faster)")
+    p.add_argument("--quantize-head", action="store_true",
+                   help="quantize the head's output convolutions too (default: they stay fp32, which is more accurate)")
     return p
 
 
@@ -144,7 +146,7 @@ def main(argv: list[str] | None = None) -> int:
             from .quantize import quantize_model_dir
 
             quantize_model_dir(out, cfg, args.calib, args.calib_split, args.calib_frames, args.activations,
-                               args.quantize_pfn)
+                               args.quantize_pfn, args.quantize_head)
             d8 = parity(model, cfg, out, "int8")
             print("int8 vs torch, max abs diff: " + ", ".join(f"{k} {v:.2e}" for k, v in d8.items()))
         print(f"wrote {out}")

@@ -4,6 +4,11 @@ those of real pillars and pseudo-images, not of random tensors).
 
 Weights are signed int8 per channel; activations uint8 (U8S8, faster on x86 CPUs without
 VNNI-for-s8) or int8 (S8S8). The config metadata is copied into the quantized files.
+
+By default the head's output convolutions (the nodes that write the graph's outputs: cls, box,
+dir) stay fp32: they are 1x1 convolutions, a small share of the FLOPs, and the box residuals they
+write are where 8-bit steps show (on the shipped model's val split: int8 mAP 52.30 with them
+quantized, 54.46 without; fp32 53.71).
 """
 
 from __future__ import annotations
@@ -49,7 +54,17 @@ class _ListReader:
         return next(self._items, None)
 
 
-def quantize_graph(src: Path, dst: Path, inputs: list[dict], activations: str, cfg: ModelConfig) -> None:
+def output_node_names(path: Path) -> list[str]:
+    """Names of the nodes of an ONNX graph that write one of its outputs."""
+    import onnx
+
+    graph = onnx.load(str(path)).graph
+    outputs = {o.name for o in graph.output}
+    return [n.name for n in graph.node if outputs.intersection(n.output)]
+
+
+def quantize_graph(src: Path, dst: Path, inputs: list[dict], activations: str, cfg: ModelConfig,
+                   keep_outputs_fp32: bool = False) -> None:
     from onnxruntime.quantization import QuantFormat, QuantType, quantize_static
     from onnxruntime.quantization.shape_inference import quant_pre_process
 
@@ -57,14 +72,16 @@ def quantize_graph(src: Path, dst: Path, inputs: list[dict], activations: str, c
     with tempfile.TemporaryDirectory() as scratch, atomic_path(dst) as tmp:
         pre = Path(scratch) / "pre.onnx"  # shape-inferred, fused copy the quantizer works from
         quant_pre_process(str(src), str(pre), skip_symbolic_shape=True)
+        exclude = output_node_names(pre) if keep_outputs_fp32 else []
         quantize_static(str(pre), str(tmp), _ListReader(inputs), quant_format=QuantFormat.QDQ,
                         per_channel=True, activation_type=act, weight_type=QuantType.QInt8,
-                        extra_options={"ActivationSymmetric": activations == "s8"})
+                        nodes_to_exclude=exclude, extra_options={"ActivationSymmetric": activations == "s8"})
         add_config_metadata(tmp, cfg)
 
 
 def quantize_model_dir(model_dir: str | Path, cfg: ModelConfig, calib_root: str | Path, split: str = "train",
-                       n_frames: int = 32, activations: str = "u8", quantize_pfn: bool = False) -> tuple[Path, Path]:
+                       n_frames: int = 32, activations: str = "u8", quantize_pfn: bool = False,
+                       quantize_head: bool = False) -> tuple[Path, Path]:
     model_dir = Path(model_dir)
     pfn_in, bh_in = calibration_inputs(model_dir, calib_root, split, n_frames)
     (pfn32, bh32), (pfn8, bh8) = model_files(model_dir, "fp32"), model_files(model_dir, "int8")
@@ -75,6 +92,6 @@ def quantize_model_dir(model_dir: str | Path, cfg: ModelConfig, calib_root: str 
         # int8 Q/DQ nodes add to (measured 1.7x slower), so the int8 pair keeps it in fp32.
         with atomic_path(pfn8) as tmp:
             shutil.copyfile(pfn32, tmp)
-    quantize_graph(bh32, bh8, bh_in, activations, cfg)
+    quantize_graph(bh32, bh8, bh_in, activations, cfg, keep_outputs_fp32=not quantize_head)
     return pfn8, bh8
 

@@ -48,3 +48,34 @@ def test_int8_model_runs_close_to_fp32(tmp_path, tiny_config, activations, quant
     assert np.abs(cls8 - cls32).max() < 0.1 * np.abs(cls32).max()
     assert np.corrcoef(cls8.ravel(), cls32.ravel())[0, 1] > 0.99
     assert len(int8.detect(frame)) > 0
+
+
+@pytest.mark.parametrize("quantize_head", [False, True])
+def test_head_output_convolutions_stay_fp32_unless_asked(tmp_path, tiny_config, quantize_head):
+    import onnx
+
+    ground_dataset(tmp_path / "data")
+    out = tmp_path / "model"
+    export_fp32(spread_model(tiny_config), tiny_config, out)
+    quantize_model_dir(out, tiny_config, tmp_path / "data", "train", 4, quantize_head=quantize_head)
+    graph = onnx.load(str(out / "backbone_head.int8.onnx")).graph
+    made_by = {o: n for n in graph.node for o in n.output}
+    initializers = {i.name for i in graph.initializer}
+
+    def writer(tensor):  # the computing node behind a tensor, past any Q/DQ pair
+        node = made_by[tensor]
+        while node.op_type in ("QuantizeLinear", "DequantizeLinear"):
+            node = made_by[node.input[0]]
+        return node
+
+    heads = [writer(o.name) for o in graph.output]
+    assert sorted(n.op_type for n in heads) == ["Conv", "Conv", "Conv"]  # cls, box, dir
+    for conv in heads:
+        weight = conv.input[1]
+        if quantize_head:
+            assert made_by[weight].op_type == "DequantizeLinear"
+        else:
+            assert weight in initializers and weight not in made_by  # the fp32 weights themselves
+    # the backbone's convolutions are quantized either way
+    body = [n for n in graph.node if n.op_type == "Conv" and n not in heads]
+    assert body and all(made_by[n.input[1]].op_type == "DequantizeLinear" for n in body)
