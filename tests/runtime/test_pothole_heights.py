@@ -1,6 +1,7 @@
 """Pothole z and dz measured in the cloud: exact on a flat pit, rotated or not; the network's
 bottom kept where it reaches deeper; boxes left alone when the cloud cannot measure them; the
-numba kernel against the numpy twin of the baseline on random scenes."""
+numba kernel against the point-by-point reference (tests/reference) and the baseline's numpy
+twin on random scenes."""
 
 import math
 
@@ -11,6 +12,7 @@ from agopp.runtime.config import ModelConfig, PostprocessConfig
 from agopp.runtime.errors import AgoppError
 from agopp.runtime.pothole_heights import pothole_heights_from_points
 from benchmarks.baseline import numpy_pothole_heights
+from reference import pothole_heights as reference
 
 GROUND_Z = 0.05
 
@@ -92,9 +94,9 @@ def test_empty_inputs_and_bad_arguments():
 
 
 @pytest.mark.parametrize("seed", range(5))
-def test_matches_the_numpy_twin_on_random_scenes(seed):
+def test_matches_the_reference_and_the_numpy_twin_on_random_scenes(seed):
     rng = np.random.default_rng(seed)
-    n = 20000
+    n = 6000
     points = np.zeros((n, 4), np.float32)
     points[:, 0] = rng.uniform(0, 6, n)
     points[:, 1] = rng.uniform(-3, 3, n)
@@ -107,9 +109,11 @@ def test_matches_the_numpy_twin_on_random_scenes(seed):
     cfg = ModelConfig()
     got, n_changed = pothole_heights_from_points(boxes, labels, points, 0, cfg.post.pothole_rim_ring,
                                                  cfg.post.pothole_rim_percentile)
-    want = numpy_pothole_heights(boxes, labels, points, 0, cfg)
+    want = np.array(reference.pothole_heights(boxes, labels, points, 0, cfg.post.pothole_rim_ring,
+                                              cfg.post.pothole_rim_percentile))
     assert n_changed >= 4  # most Pothole boxes here have points around and inside
     np.testing.assert_allclose(got, want, atol=1e-6)
+    np.testing.assert_allclose(numpy_pothole_heights(boxes, labels, points, 0, cfg), want, atol=1e-6)
 
 
 def test_config_fields_default_for_older_files_and_are_validated():
