@@ -31,7 +31,8 @@ from .timing import StageTimer
 
 class Detector:
     def __init__(self, model_dir: str | Path, precision: str = "fp32", threads: int | None = None,
-                 pixel_stride: int | None = None, score_threshold: float | None = None):
+                 pixel_stride: int | None = None, score_threshold: float | None = None,
+                 pothole_heights: bool | None = None):
         self.sessions = ModelSessions.open(model_dir, precision, threads)
         self.precision = precision
         self.config: ModelConfig = self.sessions.config
@@ -40,6 +41,9 @@ class Detector:
         self.pixel_stride = pixel_stride
         # None: the config's deployment threshold; scoring AP wants a lower one (more of the curve)
         self.score_threshold = self.config.post.score_threshold if score_threshold is None else score_threshold
+        # None: as the config's post.pothole_heights_from_points; False keeps the network's z and dz
+        self.pothole_heights = self.config.post.pothole_heights_from_points if pothole_heights is None \
+            else bool(pothole_heights)
         g, n = self.config.grid, self.config.network
         ny, nx = g.shape
         self._points = np.empty((g.max_points, 4), np.float32)
@@ -107,7 +111,7 @@ class Detector:
                                post.max_detections)
         with t("pothole_heights"):
             boxes, labels = cand.boxes[keep], cand.labels[keep]
-            if post.pothole_heights_from_points:
+            if self.pothole_heights:
                 boxes, _ = pothole_heights_from_points(boxes, labels, points, self._pothole_label, post.pothole_rim_ring,
                                                        post.pothole_rim_percentile, self._ring_z)
         stage_ms = t.end_frame()

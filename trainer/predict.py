@@ -56,8 +56,9 @@ def load_model(checkpoint: str | Path, device: str = "cpu") -> tuple[AgoPointPil
 @torch.no_grad()
 def predict_dataset(model: AgoPointPillars, cfg: ModelConfig, dataset: FrameDataset, *, device: str = "cpu",
                     batch_size: int = 4, score_threshold: float = EVAL_SCORE_THRESHOLD, workers: int = 0,
-                    progress: bool = True) -> list[FrameBoxes]:
-    """Every frame of `dataset` (in order) -> FrameBoxes predictions, vehicle frame."""
+                    progress: bool = True, pothole_heights: bool | None = None) -> list[FrameBoxes]:
+    """Every frame of `dataset` (in order) -> FrameBoxes predictions, vehicle frame.
+    pothole_heights: None as the config's post.pothole_heights_from_points; False keeps the network's."""
     from tqdm import tqdm
 
     was_training = model.training
@@ -66,6 +67,7 @@ def predict_dataset(model: AgoPointPillars, cfg: ModelConfig, dataset: FrameData
     post = dataclasses.replace(cfg.post, score_threshold=score_threshold)
     loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=workers, collate_fn=collate)
     pothole_label = cfg.classes.index("Pothole") if "Pothole" in cfg.classes else -1
+    measure_heights = post.pothole_heights_from_points if pothole_heights is None else pothole_heights
     frames: list[FrameBoxes] = []
     try:
         for batch in tqdm(loader, desc="predicting", unit="batch", disable=not progress, file=sys.stderr):
@@ -76,7 +78,7 @@ def predict_dataset(model: AgoPointPillars, cfg: ModelConfig, dataset: FrameData
                                np.ascontiguousarray(dirs[b:b + 1]))
                 det = postprocess(one, anchors, post, frame_id)
                 boxes = det.boxes
-                if post.pothole_heights_from_points and len(boxes):
+                if measure_heights and len(boxes):
                     # the frame as the runtime sees it: not augmented, cropped to the grid
                     f = dataset.frame(len(frames))
                     assert f.frame_id == frame_id, (f.frame_id, frame_id)
@@ -90,12 +92,12 @@ def predict_dataset(model: AgoPointPillars, cfg: ModelConfig, dataset: FrameData
 
 def predict_split(checkpoint: str | Path, root: str | Path, split: str, *, device: str = "cpu",
                   score_threshold: float = EVAL_SCORE_THRESHOLD, batch_size: int = 4,
-                  progress: bool = True) -> list[FrameBoxes]:
+                  progress: bool = True, pothole_heights: bool | None = None) -> list[FrameBoxes]:
     """A checkpoint over ImageSets/<split>.txt of root -> prediction frames in the split's order."""
     model, cfg = load_model(checkpoint, device)
     dataset = FrameDataset(root, split, cfg)
     return predict_dataset(model, cfg, dataset, device=device, batch_size=batch_size,
-                           score_threshold=score_threshold, progress=progress)
+                           score_threshold=score_threshold, progress=progress, pothole_heights=pothole_heights)
 
 
 def load_gt_frames(root: str | Path, frame_ids: list[str], progress: bool = True) -> list[FrameBoxes]:
@@ -106,8 +108,8 @@ def load_gt_frames(root: str | Path, frame_ids: list[str], progress: bool = True
 
 
 def evaluate_checkpoint(checkpoint: str | Path, root: str | Path, split: str, *, device: str = "cpu",
-                        progress: bool = True) -> EvalResult:
+                        progress: bool = True, pothole_heights: bool | None = None) -> EvalResult:
     """agopp-eval --model: predict the split with the PyTorch model, then score it."""
-    preds = predict_split(checkpoint, root, split, device=device, progress=progress)
+    preds = predict_split(checkpoint, root, split, device=device, progress=progress, pothole_heights=pothole_heights)
     gts = load_gt_frames(root, [p.frame_id for p in preds], progress)
     return score_frames(gts, preds)

@@ -85,6 +85,27 @@ def test_pixel_stride_forces_the_back_projection_stride(dataset, model_dir, tmp_
     assert "--pixel-stride must be >= 1" in capsys.readouterr().err
 
 
+def test_raw_heights_keeps_the_networks_pothole_z_and_depth(dataset, model_dir, tmp_path, capsys):
+    from agopp.runtime.detector import Detector
+    from agopp.runtime.sources.replay import open_replay
+
+    assert run("--replay", dataset, "--split", "test", "--model", model_dir, "--precision", "fp32", "--raw-heights",
+               "--jsonl", tmp_path / "raw.jsonl") == 0
+    got = json.loads((tmp_path / "raw.jsonl").read_text().splitlines()[0])["detections"]
+    frame = next(iter(open_replay(dataset, "test")))
+    raw = Detector(model_dir, "fp32", pothole_heights=False).detect(frame)
+    measured = Detector(model_dir, "fp32").detect(frame)
+    np.testing.assert_allclose([d["box"] for d in got], raw.boxes, atol=1e-4)
+    # the stage moves only the potholes' z and dz, and on this ground it moves some of them
+    np.testing.assert_array_equal(raw.labels, measured.labels)
+    np.testing.assert_array_equal(raw.scores, measured.scores)
+    pothole = raw.labels == 0
+    assert pothole.any()
+    np.testing.assert_array_equal(raw.boxes[~pothole], measured.boxes[~pothole])
+    np.testing.assert_array_equal(raw.boxes[:, [0, 1, 3, 4, 6]], measured.boxes[:, [0, 1, 3, 4, 6]])
+    assert not np.allclose(raw.boxes[pothole][:, [2, 5]], measured.boxes[pothole][:, [2, 5]])
+
+
 def test_depth_folder_replay_with_mount(tmp_path, model_dir, capsys):
     frame = synthetic_ground_frame(96, 64)
     folder = tmp_path / "rec"

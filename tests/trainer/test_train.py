@@ -165,7 +165,18 @@ def test_agopp_eval_model_scores_a_checkpoint(tiny_dataset, tmp_path, capsys):
     want = evaluate.score_frames(load_gt_frames(tiny_dataset, [p.frame_id for p in preds], False), preds).to_json_dict()
     assert got == want and set(got) == {"Pothole", "Tree", "mAP"}
     assert [p.frame_id for p in preds] == ["000000", "000001", "000002", "000003"]
+    # --raw-heights: the network's own pothole z and dz, everything else as measured
+    raw = predict_split(ckpt, tiny_dataset, "test", progress=False, pothole_heights=False)
+    for r, p in zip(raw, preds):
+        assert r.types == p.types and np.array_equal(r.scores, p.scores)
+        np.testing.assert_array_equal(r.boxes[:, [0, 1, 3, 4, 6]], p.boxes[:, [0, 1, 3, 4, 6]])
+    assert evaluate.main(["--model", str(ckpt), "--data", str(tiny_dataset), "--split", "test", "--raw-heights",
+                          "--json", str(tmp_path / "raw.json"), "--no-progress"]) == 0
+    want_raw = evaluate.score_frames(load_gt_frames(tiny_dataset, [p.frame_id for p in raw], False), raw)
+    assert json.loads((tmp_path / "raw.json").read_text()) == want_raw.to_json_dict()
     capsys.readouterr()
+    assert evaluate.main(["--pred", str(tmp_path), "--data", str(tiny_dataset), "--raw-heights", "--no-progress"]) == 2
+    assert "--raw-heights applies to --model only" in capsys.readouterr().err
     assert evaluate.main(["--data", str(tiny_dataset), "--no-progress"]) == 2
     assert "exactly one of --pred" in capsys.readouterr().err
     assert evaluate.main(["--model", str(tmp_path / "none.pth"), "--data", str(tiny_dataset), "--no-progress"]) == 2
