@@ -86,7 +86,8 @@ class PotholeReport:
     """One pothole ahead; see the module docstring for every definition.
 
     distance_m  x of the nearest rim point; y_m lateral centre (+ left); width_m across (y),
-    length_m along (x), depth_m (the box's dz); track "left" | "right" | "between" | "outside";
+    length_m along (x), depth_m (the box's dz, measured in the cloud by pothole_heights.py unless
+    that is turned off); track "left" | "right" | "between" | "outside";
     drop_m how far the wheel sinks; roll_deg, pitch_deg signed; tilt_deg = max of their sizes;
     ground_z_m the surrounding ground's height (the box's top), for drawing.
     """
