@@ -4,8 +4,8 @@
     detections = detector.detect(frame)       # DepthFrame -> Detections (a fresh copy)
 
 Stages, each timed under its fixed name: backproject -> pillarize -> pfn -> scatter ->
-backbone_head -> decode -> nms -> pothole_heights. Buffers are allocated once here; a stage's output is a view
-into them and lasts until the next frame.
+backbone_head -> decode -> nms -> pothole_heights. Buffers are allocated once here; a stage's
+output is a view into them and lasts until the next frame.
 """
 
 from __future__ import annotations
@@ -112,8 +112,8 @@ class Detector:
         with t("pothole_heights"):
             boxes, labels = cand.boxes[keep], cand.labels[keep]
             if self.pothole_heights:
-                boxes, _ = pothole_heights_from_points(boxes, labels, points, self._pothole_label, post.pothole_rim_ring,
-                                                       post.pothole_rim_percentile, self._ring_z)
+                boxes, _ = pothole_heights_from_points(boxes, labels, points, self._pothole_label,
+                                                       post.pothole_rim_ring, post.pothole_rim_percentile, self._ring_z)
         stage_ms = t.end_frame()
         return Detections(np.ascontiguousarray(boxes, np.float32), labels.copy(), cand.scores[keep].copy(),
                           frame.frame_id, stage_ms)

@@ -110,6 +110,7 @@ def load_gt_frames(root: str | Path, frame_ids: list[str], progress: bool = True
 def evaluate_checkpoint(checkpoint: str | Path, root: str | Path, split: str, *, device: str = "cpu",
                         progress: bool = True, pothole_heights: bool | None = None) -> EvalResult:
     """agopp-eval --model: predict the split with the PyTorch model, then score it."""
-    preds = predict_split(checkpoint, root, split, device=device, progress=progress, pothole_heights=pothole_heights)
+    preds = predict_split(checkpoint, root, split, device=device, progress=progress,
+                          pothole_heights=pothole_heights)
     gts = load_gt_frames(root, [p.frame_id for p in preds], progress)
     return score_frames(gts, preds)
