@@ -145,7 +145,7 @@ def plain_nms(boxes, scores, labels, cfg: ModelConfig) -> np.ndarray:
 def numpy_pothole_heights(boxes: np.ndarray, labels: np.ndarray, points: np.ndarray, pothole_label: int,
                           cfg: ModelConfig) -> np.ndarray:
     """runtime.pothole_heights in numpy, box by box over the whole cloud."""
-    from agopp.runtime.pothole_heights import MIN_DEPTH_M, MIN_INSIDE_POINTS, MIN_RING_POINTS
+    from agopp.runtime.pothole_heights import MAX_STEP_M, MIN_DEPTH_M, MIN_INSIDE_POINTS, MIN_RING_POINTS
 
     out = np.array(boxes, np.float64).reshape(-1, 7)
     p = np.asarray(points, np.float64)
@@ -155,8 +155,9 @@ def numpy_pothole_heights(boxes: np.ndarray, labels: np.ndarray, points: np.ndar
         u = np.abs(np.cos(heading) * ox + np.sin(heading) * oy) / (dx / 2)
         v = np.abs(-np.sin(heading) * ox + np.cos(heading) * oy) / (dy / 2)
         r = np.maximum(u, v)
-        inside = r <= 1.0
-        ring = (r > 1.0) & (r <= cfg.post.pothole_rim_ring)
+        kept = (p[:, 2] <= z + dz / 2 + MAX_STEP_M) & (p[:, 2] >= z - dz / 2 - MAX_STEP_M)
+        inside = kept & (r <= 1.0)
+        ring = kept & (r > 1.0) & (r <= cfg.post.pothole_rim_ring)
         if ring.sum() < MIN_RING_POINTS or inside.sum() < MIN_INSIDE_POINTS:
             continue
         top = np.percentile(p[ring, 2], cfg.post.pothole_rim_percentile)

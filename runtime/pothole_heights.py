@@ -13,9 +13,11 @@ v across scaled by dy/2, r = max(|u|, |v|): r <= 1 is the footprint):
   sees below the floor, but the near rim hides part of it, so the lowest point seen is an upper
   bound of the bottom; where the network reaches deeper, it is kept.
 
-A box keeps the network's z and dz when the ring holds fewer than MIN_RING_POINTS points or the
-footprint fewer than MIN_INSIDE_POINTS (far, or hidden), or when the measured depth would be under
-MIN_DEPTH_M. x, y, dx, dy, heading and the score are never changed.
+Points more than MAX_STEP_M above the network's top or below its bottom are not the hole's ground
+or floor (a trunk, post or rock beside the rim, a flying pixel) and are not counted. A box keeps the
+network's z and dz when the ring holds fewer than MIN_RING_POINTS points or the footprint fewer than
+MIN_INSIDE_POINTS (far, or hidden), or when the measured depth would be under MIN_DEPTH_M. x, y,
+dx, dy, heading and the score are never changed.
 """
 
 from __future__ import annotations
@@ -26,11 +28,12 @@ from numba import njit
 MIN_RING_POINTS = 5
 MIN_INSIDE_POINTS = 3
 MIN_DEPTH_M = 0.02
+MAX_STEP_M = 0.10
 
 
 @njit(cache=True)
 def _pothole_heights_kernel(points, boxes, is_pothole, rim_ring, rim_percentile, min_ring, min_inside,
-                            min_depth, ring_z, out):
+                            min_depth, max_step, ring_z, out):
     n_points = points.shape[0]
     n_changed = 0
     for i in range(boxes.shape[0]):
@@ -46,6 +49,8 @@ def _pothole_heights_kernel(points, boxes, is_pothole, rim_ring, rim_percentile,
         inv_hx, inv_hy = 2.0 / dx, 2.0 / dy
         # a point farther than the ring's corner along x or y cannot be in it
         reach = rim_ring * 0.5 * np.sqrt(dx * dx + dy * dy)
+        z_hi = z + 0.5 * dz + max_step
+        z_lo = z - 0.5 * dz - max_step
         n_ring = 0
         n_inside = 0
         lowest = np.inf
@@ -58,6 +63,8 @@ def _pothole_heights_kernel(points, boxes, is_pothole, rim_ring, rim_percentile,
             v = abs((-s * ox + c * oy) * inv_hy)
             r = u if u > v else v
             pz = points[p, 2]
+            if pz > z_hi or pz < z_lo:
+                continue
             if r <= 1.0:
                 n_inside += 1
                 if pz < lowest:
@@ -102,5 +109,5 @@ def pothole_heights_from_points(boxes: np.ndarray, labels: np.ndarray, points: n
     out = np.empty_like(boxes)
     is_pothole = labels == pothole_label
     n = _pothole_heights_kernel(pts, boxes, is_pothole, float(rim_ring), float(rim_percentile), MIN_RING_POINTS,
-                                MIN_INSIDE_POINTS, MIN_DEPTH_M, ring_buffer, out)
+                                MIN_INSIDE_POINTS, MIN_DEPTH_M, MAX_STEP_M, ring_buffer, out)
     return out.astype(np.float32), int(n)

@@ -1,7 +1,8 @@
 """Pothole z and dz from the cloud, point by point, from runtime/pothole_heights.py's definitions:
 r = max(|u| / (dx/2), |v| / (dy/2)) in the box's frame; top = the ring's (1 < r <= rim_ring)
 z percentile (linear between the sorted values, numpy's default); bottom = min(the box's
-bottom, the lowest z with r <= 1); only with >= 5 ring points, >= 3 inside and >= 2 cm depth."""
+bottom, the lowest z with r <= 1); points more than 10 cm above the box's top or below its bottom
+not counted; only with >= 5 ring points, >= 3 inside and >= 2 cm depth."""
 
 import math
 
@@ -23,6 +24,8 @@ def pothole_heights(boxes, labels, points, pothole_label, rim_ring=1.2, rim_perc
         c, s = math.cos(heading), math.sin(heading)
         ring, inside = [], []
         for p in points:
+            if not z - dz / 2 - 0.10 <= float(p[2]) <= z + dz / 2 + 0.10:
+                continue
             ox, oy = float(p[0]) - x, float(p[1]) - y
             r = max(abs(c * ox + s * oy) / (dx / 2), abs(-s * ox + c * oy) / (dy / 2))
             if r <= 1.0:

@@ -55,7 +55,7 @@ def test_the_networks_deeper_bottom_is_kept():
 def test_top_is_the_rings_percentile_on_sloping_ground():
     points = pit_scene()
     points[:, 2] += 0.1 * (points[:, 0] - 3.0)  # ground rising 10 cm per metre ahead
-    b = box(z=0.0, dz=0.05)  # shallower than the pit: the lowest point seen is the bottom
+    b = box(z=-0.03, dz=0.10)  # shallower than the pit: the lowest point seen is the bottom
     got, _ = pothole_heights_from_points(b, np.array([0]), points, 0, rim_ring=1.2, rim_percentile=90.0)
     u, v = np.abs(points[:, 0] - 3.0) / 0.3, np.abs(points[:, 1] - 0.4) / 0.2
     r = np.maximum(u, v)
@@ -63,6 +63,19 @@ def test_top_is_the_rings_percentile_on_sloping_ground():
     bottom = points[r <= 1, 2].min()
     np.testing.assert_allclose(got[0, 2] + got[0, 5] / 2, top, atol=1e-6)
     np.testing.assert_allclose(got[0, 2] - got[0, 5] / 2, bottom, atol=1e-6)
+
+
+def test_a_post_beside_the_rim_and_a_flying_pixel_do_not_move_the_box():
+    points = pit_scene(depth=0.15)
+    # a post 1.5 m tall standing in the ring, and one stray point 60 cm under the floor
+    post = np.array([[3.0 + 0.33, 0.4, z, 0.0] for z in np.linspace(GROUND_Z, 1.5, 200)], np.float32)
+    stray = np.array([[3.0, 0.4, GROUND_Z - 0.75, 0.0]], np.float32)
+    b = box(z=0.0, dz=0.05)
+    clean, _ = pothole_heights_from_points(b, np.array([0]), points, 0)
+    got, n = pothole_heights_from_points(b, np.array([0]), np.concatenate([points, post, stray]), 0)
+    assert n == 1
+    np.testing.assert_allclose(got, clean, atol=1e-6)
+    np.testing.assert_allclose(got[0, [2, 5]], [GROUND_Z - 0.075, 0.15], atol=1e-6)
 
 
 def test_boxes_the_cloud_cannot_measure_are_unchanged():
