@@ -142,7 +142,7 @@ def test_resolution_renders_the_same_field_of_view_at_another_size(tmp_path, cap
     assert (k.cx, k.cy) == pytest.approx((105.5, 59.5))
     capsys.readouterr()
     assert main(["--out", str(tmp_path / "x"), "--frames", "1", "--seed", "3", "--resolution", "212by120"]) == 2
-    assert "--resolution '212by120': expected WxH" in capsys.readouterr().err
+    assert "resolution '212by120': expected WIDTHxHEIGHT" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
 
 

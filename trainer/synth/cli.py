@@ -13,6 +13,7 @@ import time
 from collections import Counter
 
 from agopp.runtime.errors import AgoppError
+from agopp.runtime.sources.live import parse_resolution
 
 from .cameras import CAMERAS, camera_by_name
 
@@ -48,10 +49,7 @@ def _run_generate(argv: list[str]) -> int:
     args = _generate_parser().parse_args(argv)
     camera = camera_by_name(args.camera)
     if args.resolution:
-        w, sep, h = args.resolution.lower().partition("x")
-        if not (sep and w.isdigit() and h.isdigit()):
-            raise AgoppError(f"--resolution {args.resolution!r}: expected WxH, e.g. 1280x800")
-        camera = camera.resized(int(w), int(h))
+        camera = camera.resized(*parse_resolution(args.resolution))
     split = parse_split(args.split)
     t0 = time.perf_counter()
     summaries = generate_dataset(args.out, args.frames, args.seed, camera, split, args.workers, args.velodyne,
