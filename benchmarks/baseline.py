@@ -16,6 +16,7 @@ from agopp.runtime.anchors import anchor_grid, decode_boxes, heading_from_bin
 from agopp.runtime.config import ModelConfig
 from agopp.runtime.frames import DepthFrame
 from agopp.runtime.geometry import A_RECT_FROM_VEHICLE, R_tilt
+from agopp.runtime.pothole_heights import MAX_STEP_M, MIN_DEPTH_M, MIN_INSIDE_POINTS, MIN_RING_POINTS, pothole_label
 
 STAGES = ("backproject", "pillarize", "network", "decode", "nms", "pothole_heights")
 
@@ -145,8 +146,6 @@ def plain_nms(boxes, scores, labels, cfg: ModelConfig) -> np.ndarray:
 def numpy_pothole_heights(boxes: np.ndarray, labels: np.ndarray, points: np.ndarray, pothole_label: int,
                           cfg: ModelConfig) -> np.ndarray:
     """runtime.pothole_heights in numpy, box by box over the whole cloud."""
-    from agopp.runtime.pothole_heights import MAX_STEP_M, MIN_DEPTH_M, MIN_INSIDE_POINTS, MIN_RING_POINTS
-
     out = np.array(boxes, np.float64).reshape(-1, 7)
     p = np.asarray(points, np.float64)
     for i in np.flatnonzero(np.asarray(labels) == pothole_label):
@@ -204,7 +203,6 @@ class BaselineDetector:
         lap("nms")
         boxes, scores, labels = boxes[keep], scores[keep], labels[keep]
         if self.config.post.pothole_heights_from_points:
-            pothole = self.config.classes.index("Pothole") if "Pothole" in self.config.classes else -1
-            boxes = numpy_pothole_heights(boxes, labels, points, pothole, self.config)
+            boxes = numpy_pothole_heights(boxes, labels, points, pothole_label(self.config.classes), self.config)
         lap("pothole_heights")
         return boxes, scores, labels, times

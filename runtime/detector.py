@@ -24,7 +24,7 @@ from .frames import DepthFrame
 from .geometry import Intrinsics, Mount
 from .nms import rotated_nms
 from .pillars import PillarBuffers, pillarize, scatter
-from .pothole_heights import pothole_heights_from_points
+from .pothole_heights import pothole_heights_from_points, pothole_label
 from .sessions import ModelSessions
 from .timing import StageTimer
 
@@ -53,7 +53,7 @@ class Detector:
         self.anchors = anchor_grid(self.config)
         self._decode = DecodeBuffers.allocate(int(np.prod(self.anchors.shape[:3])), self.config.post.max_candidates)
         self._ring_z = np.empty(g.max_points, np.float64)
-        self._pothole_label = self.config.classes.index("Pothole") if "Pothole" in self.config.classes else -1
+        self._pothole_label = pothole_label(self.config.classes)
         self.timer = StageTimer()
         # The last frame's points (N, 4), a view into the buffer valid until the next frame: the overlay draws it.
         self.last_points = self._points[:0]

@@ -84,6 +84,11 @@ def _pothole_heights_kernel(points, boxes, is_pothole, rim_ring, rim_percentile,
     return n_changed
 
 
+def pothole_label(classes) -> int:
+    """The class index of Pothole in a model's classes, or -1 when it has none."""
+    return classes.index("Pothole") if "Pothole" in classes else -1
+
+
 def pothole_heights_from_points(boxes: np.ndarray, labels: np.ndarray, points: np.ndarray, pothole_label: int,
                                 rim_ring: float = 1.2, rim_percentile: float = 95.0,
                                 ring_buffer: np.ndarray | None = None) -> tuple[np.ndarray, int]:

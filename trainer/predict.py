@@ -23,7 +23,7 @@ from agopp.runtime.arrays import HeadMaps
 from agopp.runtime.config import ModelConfig
 from agopp.runtime.decode import postprocess
 from agopp.runtime.errors import AgoppError
-from agopp.runtime.pothole_heights import pothole_heights_from_points
+from agopp.runtime.pothole_heights import pothole_heights_from_points, pothole_label
 
 from .checkpoint import load_checkpoint_file
 from .data import FrameDataset, collate
@@ -66,7 +66,7 @@ def predict_dataset(model: AgoPointPillars, cfg: ModelConfig, dataset: FrameData
     anchors = anchor_grid(cfg)
     post = dataclasses.replace(cfg.post, score_threshold=score_threshold)
     loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=workers, collate_fn=collate)
-    pothole_label = cfg.classes.index("Pothole") if "Pothole" in cfg.classes else -1
+    pothole = pothole_label(cfg.classes)
     measure_heights = post.pothole_heights_from_points if pothole_heights is None else pothole_heights
     frames: list[FrameBoxes] = []
     try:
@@ -82,7 +82,7 @@ def predict_dataset(model: AgoPointPillars, cfg: ModelConfig, dataset: FrameData
                     # the frame as the runtime sees it: not augmented, cropped to the grid
                     f = dataset.frame(len(frames))
                     assert f.frame_id == frame_id, (f.frame_id, frame_id)
-                    boxes, _ = pothole_heights_from_points(boxes, det.labels, f.points, pothole_label,
+                    boxes, _ = pothole_heights_from_points(boxes, det.labels, f.points, pothole,
                                                            post.pothole_rim_ring, post.pothole_rim_percentile)
                 frames.append(FrameBoxes.from_detections(frame_id, boxes, det.labels, det.scores, cfg.classes))
     finally:
