@@ -115,7 +115,8 @@ class Detector:
                 boxes, _ = pothole_heights_from_points(boxes, labels, points, self._pothole_label,
                                                        post.pothole_rim_ring, post.pothole_rim_percentile, self._ring_z)
         stage_ms = t.end_frame()
-        return Detections(np.ascontiguousarray(boxes, np.float32), labels.copy(), cand.scores[keep].copy(),
+        # keep is an index array, so boxes and labels are already copies out of the decode buffers
+        return Detections(np.ascontiguousarray(boxes, np.float32), labels, cand.scores[keep],
                           frame.frame_id, stage_ms)
 
     def detect_depth(self, depth: np.ndarray, intrinsics: Intrinsics, mount: Mount, depth_scale: float = 0.001,

@@ -57,14 +57,12 @@ def _pothole_heights_kernel(points, boxes, is_pothole, rim_ring, rim_percentile,
         for p in range(n_points):
             ox = points[p, 0] - x
             oy = points[p, 1] - y
-            if abs(ox) > reach or abs(oy) > reach:
+            pz = points[p, 2]
+            if abs(ox) > reach or abs(oy) > reach or pz > z_hi or pz < z_lo:
                 continue
             u = abs((c * ox + s * oy) * inv_hx)
             v = abs((-s * ox + c * oy) * inv_hy)
             r = u if u > v else v
-            pz = points[p, 2]
-            if pz > z_hi or pz < z_lo:
-                continue
             if r <= 1.0:
                 n_inside += 1
                 if pz < lowest:
