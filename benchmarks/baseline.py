@@ -18,7 +18,7 @@ from agopp.runtime.frames import DepthFrame
 from agopp.runtime.geometry import A_RECT_FROM_VEHICLE, R_tilt
 from agopp.runtime.pothole_heights import MAX_STEP_M, MIN_DEPTH_M, MIN_INSIDE_POINTS, MIN_RING_POINTS, pothole_label
 
-STAGES = ("backproject", "pillarize", "network", "decode", "nms", "pothole_heights")
+STAGES = ("backproject", "pillarize", "network", "decode", "nms", "box_fusion", "pothole_heights")
 
 
 def numpy_backproject(frame: DepthFrame, cfg: ModelConfig) -> np.ndarray:
@@ -143,6 +143,26 @@ def plain_nms(boxes, scores, labels, cfg: ModelConfig) -> np.ndarray:
     return np.array(keep, np.int64)
 
 
+def numpy_fuse_boxes(boxes, scores, labels, keep, cfg: ModelConfig) -> np.ndarray:
+    """runtime.box_fusion in numpy: per kept box, the score-weighted mean of the members
+    (same class, BEV IoU by OpenCV above post.box_fusion_iou), headings folded, sides swapped."""
+    b = np.asarray(boxes, np.float64)
+    out = b[keep].copy()
+    for r, k in enumerate(keep):
+        reach = np.hypot(b[:, 3], b[:, 4]) / 2 + math.hypot(b[k, 3], b[k, 4]) / 2
+        near = np.flatnonzero((labels == labels[k]) & (np.hypot(b[:, 0] - b[k, 0], b[:, 1] - b[k, 1]) <= reach))
+        m = np.array([j for j in near if j == k or _bev_iou_cv2(b[k], b[j]) > cfg.post.box_fusion_iou])
+        members, w = b[m].copy(), np.asarray(scores, np.float64)[m]
+        d = (members[:, 6] - b[k, 6] + math.pi / 2) % math.pi - math.pi / 2
+        quarter = np.abs(d) >= math.pi / 4
+        members[quarter, 3], members[quarter, 4] = members[quarter, 4], members[quarter, 3].copy()
+        d[quarter] = (d[quarter] + math.pi) % math.pi - math.pi / 2
+        if w.sum() > 0:
+            out[r, :6] = (w[:, None] * members[:, :6]).sum(0) / w.sum()
+            out[r, 6] = (b[k, 6] + (w * d).sum() / w.sum() + math.pi) % (2 * math.pi) - math.pi
+    return out.astype(np.float32)
+
+
 def numpy_pothole_heights(boxes: np.ndarray, labels: np.ndarray, points: np.ndarray, pothole_label: int,
                           cfg: ModelConfig) -> np.ndarray:
     """runtime.pothole_heights in numpy, box by box over the whole cloud."""
@@ -201,7 +221,10 @@ class BaselineDetector:
         lap("decode")
         keep = plain_nms(boxes, scores, labels, self.config)
         lap("nms")
-        boxes, scores, labels = boxes[keep], scores[keep], labels[keep]
+        fused = numpy_fuse_boxes(boxes, scores, labels, keep, self.config) if self.config.post.box_fusion \
+            else boxes[keep]
+        boxes, scores, labels = fused, scores[keep], labels[keep]
+        lap("box_fusion")
         if self.config.post.pothole_heights_from_points:
             boxes = numpy_pothole_heights(boxes, labels, points, pothole_label(self.config.classes), self.config)
         lap("pothole_heights")

@@ -69,6 +69,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "use 0.1 for --kitti-out files that agopp-eval scores, as agopp-eval --model does)")
     p.add_argument("--raw-heights", action="store_true",
                    help="keep the network's pothole z and depth (skip measuring them in the cloud)")
+    p.add_argument("--no-box-fusion", action="store_true",
+                   help="keep the boxes NMS kept (skip fusing each with the candidates it suppressed)")
     p.add_argument("--loop", action="store_true", help="replay again from the start when the source ends")
     p.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
     p.add_argument("--jsonl", metavar="FILE", help="write one JSON line per frame")
@@ -178,7 +180,8 @@ def make_detector(args: argparse.Namespace):
     if args.pixel_stride is not None and args.pixel_stride < 1:
         raise AgoppError(f"--pixel-stride must be >= 1, got {args.pixel_stride}")
     return Detector(model_dir, precision=precision, threads=args.threads, score_threshold=args.score_threshold,
-                    pixel_stride=args.pixel_stride, pothole_heights=False if args.raw_heights else None)
+                    pixel_stride=args.pixel_stride, pothole_heights=False if args.raw_heights else None,
+                    box_fusion=False if args.no_box_fusion else None)
 
 
 class Sinks:

@@ -143,6 +143,10 @@ class PostprocessConfig:
     max_candidates: int = 1000  # top-K before NMS
     nms_iou: float = 0.2  # BEV IoU above which the lower-scored box of a class is suppressed
     max_detections: int = 64  # cap after NMS
+    # Each kept box replaced by the score-weighted mean of the candidates of its class over
+    # this BEV IoU with it, itself included (runtime/box_fusion.py)
+    box_fusion: bool = True
+    box_fusion_iou: float = 0.5
     # Pothole z and dz measured in the cloud around and inside the box (runtime/pothole_heights.py)
     pothole_heights_from_points: bool = True
     pothole_rim_ring: float = 1.2  # the ring 1 < r <= this, r in units of the box's half sizes
@@ -150,9 +154,11 @@ class PostprocessConfig:
 
     # Added after format 1 files were written: a file without them means their default.
     ADDED_AFTER_FORMAT_1: typing.ClassVar[tuple[str, ...]] = (
-        "pothole_heights_from_points", "pothole_rim_ring", "pothole_rim_percentile")
+        "box_fusion", "box_fusion_iou", "pothole_heights_from_points", "pothole_rim_ring", "pothole_rim_percentile")
 
     def validate(self) -> "PostprocessConfig":
+        if not 0.0 <= self.box_fusion_iou < 1.0:
+            raise AgoppError(f"post.box_fusion_iou must be in [0, 1), got {self.box_fusion_iou}")
         if not self.pothole_rim_ring > 1.0:
             raise AgoppError(f"post.pothole_rim_ring must be > 1 (a ring outside the box), got {self.pothole_rim_ring}")
         if not 0.0 <= self.pothole_rim_percentile <= 100.0:

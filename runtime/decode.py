@@ -19,6 +19,7 @@ from numba import njit
 
 from .anchors import BOX_CODE_SIZE, DIR_OFFSET_RAD, N_DIR_BINS
 from .arrays import Detections, HeadMaps
+from .box_fusion import fuse_suppressed
 from .config import PostprocessConfig
 from .nms import rotated_nms
 
@@ -154,10 +155,14 @@ def decode(head_maps: HeadMaps, anchors: np.ndarray, n_classes: int, score_thres
 
 
 def postprocess(head_maps: HeadMaps, anchors: np.ndarray, post: PostprocessConfig,
-                frame_id: str | None = None) -> Detections:
-    """decode() then per-class rotated NMS (runtime.nms) -> Detections, best score first.
-    The class count is the cls map's channels over the anchors per cell."""
+                frame_id: str | None = None, box_fusion: bool | None = None) -> Detections:
+    """decode() then per-class rotated NMS (runtime.nms), then each kept box fused with the
+    candidates it suppressed (runtime.box_fusion; box_fusion None: as post.box_fusion) ->
+    Detections, best score first. The class count is the cls map's channels over the anchors per cell."""
     n_classes = head_maps.cls.shape[1] // anchors.shape[2]
     cand = decode(head_maps, anchors, n_classes, post.score_threshold, post.max_candidates)
     keep = rotated_nms(cand.boxes, cand.scores, cand.labels, post.nms_iou, post.max_candidates, post.max_detections)
-    return Detections(cand.boxes[keep].copy(), cand.labels[keep].copy(), cand.scores[keep].copy(), frame_id)
+    fuse = post.box_fusion if box_fusion is None else box_fusion
+    boxes = fuse_suppressed(cand.boxes, cand.scores, cand.labels, keep, post.box_fusion_iou) if fuse \
+        else cand.boxes[keep]
+    return Detections(boxes, cand.labels[keep], cand.scores[keep], frame_id)

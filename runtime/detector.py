@@ -4,7 +4,7 @@
     detections = detector.detect(frame)       # DepthFrame -> Detections (a fresh copy)
 
 Stages, each timed under its fixed name: backproject -> pillarize -> pfn -> scatter ->
-backbone_head -> decode -> nms -> pothole_heights. Buffers are allocated once here; a stage's
+backbone_head -> decode -> nms -> box_fusion -> pothole_heights. Buffers are allocated once here; a stage's
 output is a view into them and lasts until the next frame.
 """
 
@@ -17,6 +17,7 @@ import numpy as np
 from .anchors import anchor_grid
 from .arrays import Detections, HeadMaps, Pillars
 from .backproject import CropRange, backproject_depth, backproject_within_capacity
+from .box_fusion import fuse_suppressed
 from .config import ModelConfig
 from .decode import DecodeBuffers, decode
 from .errors import AgoppError
@@ -32,7 +33,7 @@ from .timing import StageTimer
 class Detector:
     def __init__(self, model_dir: str | Path, precision: str = "fp32", threads: int | None = None,
                  pixel_stride: int | None = None, score_threshold: float | None = None,
-                 pothole_heights: bool | None = None):
+                 pothole_heights: bool | None = None, box_fusion: bool | None = None):
         self.sessions = ModelSessions.open(model_dir, precision, threads)
         self.precision = precision
         self.config: ModelConfig = self.sessions.config
@@ -44,6 +45,8 @@ class Detector:
         # None: as the config's post.pothole_heights_from_points; False keeps the network's z and dz
         self.pothole_heights = self.config.post.pothole_heights_from_points if pothole_heights is None \
             else bool(pothole_heights)
+        # None: as the config's post.box_fusion; False keeps the boxes NMS kept as they are
+        self.box_fusion = self.config.post.box_fusion if box_fusion is None else bool(box_fusion)
         g, n = self.config.grid, self.config.network
         ny, nx = g.shape
         self._points = np.empty((g.max_points, 4), np.float32)
@@ -109,8 +112,11 @@ class Detector:
         with t("nms"):
             keep = rotated_nms(cand.boxes, cand.scores, cand.labels, post.nms_iou, post.max_candidates,
                                post.max_detections)
-        with t("pothole_heights"):
+        with t("box_fusion"):
             boxes, labels = cand.boxes[keep], cand.labels[keep]
+            if self.box_fusion:
+                boxes = fuse_suppressed(cand.boxes, cand.scores, cand.labels, keep, post.box_fusion_iou)
+        with t("pothole_heights"):
             if self.pothole_heights:
                 boxes, _ = pothole_heights_from_points(boxes, labels, points, self._pothole_label,
                                                        post.pothole_rim_ring, post.pothole_rim_percentile, self._ring_z)
@@ -133,6 +139,7 @@ class Detector:
         # that call here, not on the first real frame with boxes.
         boxes = np.array([[2.0, 0.0, 0.5, 1.0, 1.0, 1.0, 0.0], [2.1, 0.0, 0.5, 1.0, 1.0, 1.0, 0.1]], np.float32)
         rotated_nms(boxes, np.array([0.9, 0.8], np.float32), np.zeros(2, np.int32), 0.5, 10, 10)
+        fuse_suppressed(boxes, np.array([0.9, 0.8], np.float32), np.zeros(2, np.int32), np.zeros(1, np.int64), 0.5)
         pothole_heights_from_points(boxes, np.zeros(2, np.int32), np.zeros((8, 4), np.float32), 0,
                                     ring_buffer=self._ring_z)
         self.timer.reset()

@@ -8,7 +8,7 @@ from contextlib import contextmanager
 
 import numpy as np
 
-STAGES = ("backproject", "pillarize", "pfn", "scatter", "backbone_head", "decode", "nms", "pothole_heights")
+STAGES = ("backproject", "pillarize", "pfn", "scatter", "backbone_head", "decode", "nms", "box_fusion", "pothole_heights")
 
 
 class StageTimer:

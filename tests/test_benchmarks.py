@@ -54,7 +54,7 @@ def test_baseline_finds_the_runtimes_boxes(tmp_path, tiny_config):
         frame = sample_frame(i)
         got = ours.detect(frame)
         boxes, scores, labels, times = base.detect(frame)
-        assert len(got) > 0 and set(times) == {"backproject", "pillarize", "network", "decode", "nms", "pothole_heights"}
+        assert len(got) > 0 and set(times) == {"backproject", "pillarize", "network", "decode", "nms", "box_fusion", "pothole_heights"}
         np.testing.assert_array_equal(labels, got.labels)
         np.testing.assert_allclose(boxes, got.boxes, atol=1e-3)
         np.testing.assert_allclose(scores, got.scores, atol=1e-4)
@@ -70,7 +70,7 @@ def test_hz_writes_the_documented_json(tmp_path, tiny_config):
                  "--json", str(tmp_path / "hz.json")]) == 0
     out = json.loads((tmp_path / "hz.json").read_text())
     assert set(out["hz"]) == {"fp32"} and out["default"] == "fp32" and out["frames"] == 8
-    assert set(out["stages_ms"]["fp32"]) == {"backproject", "pillarize", "pfn", "scatter", "backbone_head", "decode", "nms", "pothole_heights"}
+    assert set(out["stages_ms"]["fp32"]) == {"backproject", "pillarize", "pfn", "scatter", "backbone_head", "decode", "nms", "box_fusion", "pothole_heights"}
     assert out["baseline_hz"] > 0 and out["ratio_vs_baseline"] > 0 and out["threads"] >= 1
 
 

@@ -392,6 +392,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="where --model runs (default cpu)")
     p.add_argument("--raw-heights", action="store_true",
                    help="--model: keep the network's pothole z and depth (skip measuring them in the cloud)")
+    p.add_argument("--no-box-fusion", action="store_true",
+                   help="--model: keep the boxes NMS kept (skip fusing each with the candidates it suppressed)")
     p.add_argument("--json", metavar="OUT", help="write the figures as JSON to OUT ('-': stdout, table to stderr)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
@@ -402,14 +404,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if (args.pred is None) == (args.model is None):
             raise AgoppError("give exactly one of --pred DIR (prediction files) and --model CKPT (a checkpoint to run)")
-        if args.raw_heights and args.model is None:
-            raise AgoppError("--raw-heights applies to --model only (prediction files are scored as they are)")
+        for flag, given in (("--raw-heights", args.raw_heights), ("--no-box-fusion", args.no_box_fusion)):
+            if given and args.model is None:
+                raise AgoppError(f"{flag} applies to --model only (prediction files are scored as they are)")
         if args.model is not None:
             from .predict import evaluate_checkpoint  # torch only here: the scorer itself stays numpy
 
             result = evaluate_checkpoint(args.model, args.data, args.split, device=args.device,
                                          progress=not args.no_progress,
-                                         pothole_heights=False if args.raw_heights else None)
+                                         pothole_heights=False if args.raw_heights else None,
+                                         box_fusion=False if args.no_box_fusion else None)
         else:
             result = evaluate_dataset(args.data, args.split, args.pred, progress=not args.no_progress)
         text = json.dumps(result.to_json_dict(), indent=2) + "\n"

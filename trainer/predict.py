@@ -1,6 +1,6 @@
 """The PyTorch model over a dataset split -> prediction frames for the scorer.
 
-The head maps go through the runtime's own decode and rotated NMS (runtime.decode.postprocess),
+The head maps go through the runtime's own decode, rotated NMS and box fusion (runtime.decode.postprocess),
 so a checkpoint is scored exactly as the vehicle would post-process it, except the score
 threshold: AP needs the low-score tail of the precision-recall curve, so scoring keeps
 candidates above EVAL_SCORE_THRESHOLD (OpenPCDet's SCORE_THRESH for evaluation) instead of
@@ -56,9 +56,11 @@ def load_model(checkpoint: str | Path, device: str = "cpu") -> tuple[AgoPointPil
 @torch.no_grad()
 def predict_dataset(model: AgoPointPillars, cfg: ModelConfig, dataset: FrameDataset, *, device: str = "cpu",
                     batch_size: int = 4, score_threshold: float = EVAL_SCORE_THRESHOLD, workers: int = 0,
-                    progress: bool = True, pothole_heights: bool | None = None) -> list[FrameBoxes]:
+                    progress: bool = True, pothole_heights: bool | None = None,
+                    box_fusion: bool | None = None) -> list[FrameBoxes]:
     """Every frame of `dataset` (in order) -> FrameBoxes predictions, vehicle frame.
-    pothole_heights: None as the config's post.pothole_heights_from_points; False keeps the network's."""
+    pothole_heights: None as the config's post.pothole_heights_from_points; False keeps the network's.
+    box_fusion: None as the config's post.box_fusion; False keeps the boxes NMS kept."""
     from tqdm import tqdm
 
     was_training = model.training
@@ -76,7 +78,7 @@ def predict_dataset(model: AgoPointPillars, cfg: ModelConfig, dataset: FrameData
             for b, frame_id in enumerate(batch.frame_ids):
                 one = HeadMaps(np.ascontiguousarray(cls[b:b + 1]), np.ascontiguousarray(box[b:b + 1]),
                                np.ascontiguousarray(dirs[b:b + 1]))
-                det = postprocess(one, anchors, post, frame_id)
+                det = postprocess(one, anchors, post, frame_id, box_fusion)
                 boxes = det.boxes
                 if measure_heights and len(boxes):
                     # the frame as the runtime sees it: not augmented, cropped to the grid
@@ -92,12 +94,14 @@ def predict_dataset(model: AgoPointPillars, cfg: ModelConfig, dataset: FrameData
 
 def predict_split(checkpoint: str | Path, root: str | Path, split: str, *, device: str = "cpu",
                   score_threshold: float = EVAL_SCORE_THRESHOLD, batch_size: int = 4,
-                  progress: bool = True, pothole_heights: bool | None = None) -> list[FrameBoxes]:
+                  progress: bool = True, pothole_heights: bool | None = None,
+                  box_fusion: bool | None = None) -> list[FrameBoxes]:
     """A checkpoint over ImageSets/<split>.txt of root -> prediction frames in the split's order."""
     model, cfg = load_model(checkpoint, device)
     dataset = FrameDataset(root, split, cfg)
     return predict_dataset(model, cfg, dataset, device=device, batch_size=batch_size,
-                           score_threshold=score_threshold, progress=progress, pothole_heights=pothole_heights)
+                           score_threshold=score_threshold, progress=progress, pothole_heights=pothole_heights,
+                           box_fusion=box_fusion)
 
 
 def load_gt_frames(root: str | Path, frame_ids: list[str], progress: bool = True) -> list[FrameBoxes]:
@@ -108,9 +112,10 @@ def load_gt_frames(root: str | Path, frame_ids: list[str], progress: bool = True
 
 
 def evaluate_checkpoint(checkpoint: str | Path, root: str | Path, split: str, *, device: str = "cpu",
-                        progress: bool = True, pothole_heights: bool | None = None) -> EvalResult:
+                        progress: bool = True, pothole_heights: bool | None = None,
+                        box_fusion: bool | None = None) -> EvalResult:
     """agopp-eval --model: predict the split with the PyTorch model, then score it."""
     preds = predict_split(checkpoint, root, split, device=device, progress=progress,
-                          pothole_heights=pothole_heights)
+                          pothole_heights=pothole_heights, box_fusion=box_fusion)
     gts = load_gt_frames(root, [p.frame_id for p in preds], progress)
     return score_frames(gts, preds)

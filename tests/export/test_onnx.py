@@ -111,7 +111,7 @@ def test_runtime_detections_match_pytorch(tmp_path, tiny_config, seed):
     np.testing.assert_array_equal(got.labels, want.labels)
     np.testing.assert_allclose(got.boxes, want.boxes, atol=1e-3)
     np.testing.assert_allclose(got.scores, want.scores, atol=1e-4)
-    assert set(got.stage_ms) == {"backproject", "pillarize", "pfn", "scatter", "backbone_head", "decode", "nms", "pothole_heights", "total"}
+    assert set(got.stage_ms) == {"backproject", "pillarize", "pfn", "scatter", "backbone_head", "decode", "nms", "box_fusion", "pothole_heights", "total"}
 
 
 def test_empty_frame_gives_no_detections(exported):

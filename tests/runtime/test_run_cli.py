@@ -56,7 +56,7 @@ def test_replay_writes_jsonl_and_kitti_files(dataset, model_dir, tmp_path, capsy
     assert [l["frame"] for l in lines] == ["000000", "000001", "000002"]
     for l in lines:
         assert set(l) == {"frame", "t", "detections", "timings_ms", "rows", "potholes"}
-        assert set(l["timings_ms"]) >= {"backproject", "pillarize", "pfn", "scatter", "backbone_head", "decode", "nms", "pothole_heights"}
+        assert set(l["timings_ms"]) >= {"backproject", "pillarize", "pfn", "scatter", "backbone_head", "decode", "nms", "box_fusion", "pothole_heights"}
         for d in l["detections"]:
             assert d["class"] in ("Pothole", "Tree") and len(d["box"]) == 7 and 0 < d["score"] <= 1
     assert lines[0]["detections"] and lines[1]["detections"] == []  # the frame with no depth has no boxes
@@ -104,6 +104,23 @@ def test_raw_heights_keeps_the_networks_pothole_z_and_depth(dataset, model_dir, 
     np.testing.assert_array_equal(raw.boxes[~pothole], measured.boxes[~pothole])
     np.testing.assert_array_equal(raw.boxes[:, [0, 1, 3, 4, 6]], measured.boxes[:, [0, 1, 3, 4, 6]])
     assert not np.allclose(raw.boxes[pothole][:, [2, 5]], measured.boxes[pothole][:, [2, 5]])
+
+
+def test_no_box_fusion_keeps_the_boxes_nms_kept(dataset, model_dir, tmp_path):
+    from agopp.runtime.detector import Detector
+    from agopp.runtime.sources.replay import open_replay
+
+    assert run("--replay", dataset, "--split", "test", "--model", model_dir, "--precision", "fp32", "--no-box-fusion",
+               "--jsonl", tmp_path / "nms.jsonl") == 0
+    got = json.loads((tmp_path / "nms.jsonl").read_text().splitlines()[0])["detections"]
+    frame = next(iter(open_replay(dataset, "test")))
+    kept = Detector(model_dir, "fp32", box_fusion=False).detect(frame)
+    fused = Detector(model_dir, "fp32").detect(frame)
+    np.testing.assert_allclose([d["box"] for d in got], kept.boxes, atol=1e-4)
+    # fusion moves boxes, never their number, labels or scores
+    np.testing.assert_array_equal(kept.labels, fused.labels)
+    np.testing.assert_array_equal(kept.scores, fused.scores)
+    assert len(kept) and not np.allclose(kept.boxes, fused.boxes, atol=1e-4)
 
 
 def test_depth_folder_replay_with_mount(tmp_path, model_dir, capsys):

@@ -174,9 +174,18 @@ def test_agopp_eval_model_scores_a_checkpoint(tiny_dataset, tmp_path, capsys):
                           "--json", str(tmp_path / "raw.json"), "--no-progress"]) == 0
     want_raw = evaluate.score_frames(load_gt_frames(tiny_dataset, [p.frame_id for p in raw], False), raw)
     assert json.loads((tmp_path / "raw.json").read_text()) == want_raw.to_json_dict()
+    # --no-box-fusion: the boxes NMS kept, with the same labels and scores
+    kept = predict_split(ckpt, tiny_dataset, "test", progress=False, box_fusion=False)
+    for k, p in zip(kept, preds):
+        assert k.types == p.types and np.array_equal(k.scores, p.scores)
+    assert evaluate.main(["--model", str(ckpt), "--data", str(tiny_dataset), "--split", "test", "--no-box-fusion",
+                          "--json", str(tmp_path / "kept.json"), "--no-progress"]) == 0
+    want_kept = evaluate.score_frames(load_gt_frames(tiny_dataset, [p.frame_id for p in kept], False), kept)
+    assert json.loads((tmp_path / "kept.json").read_text()) == want_kept.to_json_dict()
     capsys.readouterr()
-    assert evaluate.main(["--pred", str(tmp_path), "--data", str(tiny_dataset), "--raw-heights", "--no-progress"]) == 2
-    assert "--raw-heights applies to --model only" in capsys.readouterr().err
+    for flag in ("--raw-heights", "--no-box-fusion"):
+        assert evaluate.main(["--pred", str(tmp_path), "--data", str(tiny_dataset), flag, "--no-progress"]) == 2
+        assert f"{flag} applies to --model only" in capsys.readouterr().err
     assert evaluate.main(["--data", str(tiny_dataset), "--no-progress"]) == 2
     assert "exactly one of --pred" in capsys.readouterr().err
     assert evaluate.main(["--model", str(tmp_path / "none.pth"), "--data", str(tiny_dataset), "--no-progress"]) == 2

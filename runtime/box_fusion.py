@@ -1,0 +1,116 @@
+"""Each box NMS kept, replaced by the score-weighted mean of the candidates it suppressed (numba).
+
+NMS keeps the best-scored candidate of a cluster and throws the others away, though each is
+an independent regression of the same object from another anchor or cell. Their mean is a
+better box than any one of them (weighted box fusion, Solovyev et al. 2021; on this
+project's val split it raised 3D AP@0.5 by 3 for potholes and 2.5 for trees, see README).
+
+For a kept box k, the members are the candidates of its class whose BEV IoU with k is
+strictly above `iou_threshold`, k itself included. Weighted by score, the fused box is
+
+    x, y, z, dx, dy, dz = the mean of the members' (after the swap below)
+    heading             = heading_k + the mean of (heading_j - heading_k) folded to a half turn
+
+A box is the same under a half turn, so the members' headings are folded to within a half
+turn of k's, which keeps the direction classifier's choice. A member a quarter turn or more
+off, after that fold, is the same box with dx and dy swapped: it is swapped and folded again,
+so that it is averaged into the right side lengths. The score and the label are k's.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from .errors import AgoppError
+from .iou import (_MAX_POLY, _SIGN_X, _SIGN_Y, _corner_offsets_kernel, _half_diagonals_kernel, _is_apart, _pair_iou,
+                  check_boxes)
+
+
+@njit(cache=True)
+def _fold(d, period):
+    """d folded into [-period/2, period/2)."""
+    return (d + period / 2) % period - period / 2
+
+
+@njit(cache=True)
+def _fuse_kernel(boxes, scores, labels, keep, iou_threshold, sign_x, sign_y, out):
+    """boxes (K, 7) float64, scores (K,) float64, labels (K,) int64, keep (D,) int64 ->
+    out (D, 7) float64, the fused box of each kept one."""
+    off = np.empty((boxes.shape[0], 4, 2))
+    _corner_offsets_kernel(boxes, sign_x, sign_y, off)
+    radius = np.empty(boxes.shape[0])
+    _half_diagonals_kernel(boxes, radius)
+    buf_in = np.empty((_MAX_POLY, 2))
+    buf_out = np.empty((_MAX_POLY, 2))
+    acc = np.empty(7)
+    for r in range(keep.shape[0]):
+        k = keep[r]
+        ref = boxes[k, 6]
+        acc[:] = 0.0
+        w_sum = 0.0
+        for j in range(boxes.shape[0]):
+            if labels[j] != labels[k]:
+                continue
+            if j != k:
+                if _is_apart(boxes, k, radius, boxes, j, radius):
+                    continue
+                if not _pair_iou(boxes, k, off, boxes, j, off, False, buf_in, buf_out) > iou_threshold:
+                    continue
+            w = scores[j]
+            d = _fold(boxes[j, 6] - ref, math.pi)
+            sx, sy = boxes[j, 3], boxes[j, 4]
+            if abs(d) >= math.pi / 4:
+                sx, sy = sy, sx
+                d = _fold(d + math.pi / 2, math.pi)  # now within an eighth of a turn
+            acc[0] += w * boxes[j, 0]
+            acc[1] += w * boxes[j, 1]
+            acc[2] += w * boxes[j, 2]
+            acc[3] += w * sx
+            acc[4] += w * sy
+            acc[5] += w * boxes[j, 5]
+            acc[6] += w * d
+            w_sum += w
+        if w_sum > 0.0:
+            for c in range(6):
+                out[r, c] = acc[c] / w_sum
+            out[r, 6] = _fold(ref + acc[6] / w_sum, 2 * math.pi)
+        else:  # every member scored 0: nothing to weigh, the kept box stands
+            for c in range(7):
+                out[r, c] = boxes[k, c]
+
+
+def fuse_suppressed(boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray, keep: np.ndarray,
+                    iou_threshold: float) -> np.ndarray:
+    """The kept boxes, each fused with the candidates of its class over `iou_threshold` BEV IoU.
+
+    boxes (K, 7), scores (K,) >= 0, labels (K,) int: the candidates NMS saw; keep (D,) int:
+    NMS's indices into them. Returns (D, 7) float32, in keep's order. Scores and labels are
+    unchanged (they are the kept boxes': cand.scores[keep], cand.labels[keep]).
+    """
+    b = check_boxes(boxes)
+    K = len(b)
+    if not isinstance(scores, np.ndarray) or scores.shape != (K,) or scores.dtype.kind != "f":
+        raise AgoppError(f"scores must be a float array of shape ({K},) matching the boxes, got "
+                         f"{getattr(scores, 'dtype', type(scores).__name__)} {getattr(scores, 'shape', '')}")
+    if not (np.isfinite(scores) & (scores >= 0)).all():
+        raise AgoppError(f"scores row {int(np.argmin(np.isfinite(scores) & (scores >= 0)))} is not a finite "
+                         f"score >= 0")
+    if not isinstance(labels, np.ndarray) or labels.shape != (K,) or labels.dtype.kind not in "iu":
+        raise AgoppError(f"labels must be an integer array of shape ({K},) matching the boxes, got "
+                         f"{getattr(labels, 'dtype', type(labels).__name__)} {getattr(labels, 'shape', '')}")
+    if not isinstance(keep, np.ndarray) or keep.ndim != 1 or keep.dtype.kind not in "iu":
+        raise AgoppError(f"keep must be a 1-D integer index array, got "
+                         f"{getattr(keep, 'dtype', type(keep).__name__)} {getattr(keep, 'shape', '')}")
+    if len(keep) and (keep.min() < 0 or keep.max() >= K):
+        raise AgoppError(f"keep indexes {int(keep.min())}..{int(keep.max())}, outside the {K} candidates")
+    if isinstance(iou_threshold, bool) or not isinstance(iou_threshold, (int, float, np.floating)) \
+            or not 0.0 <= iou_threshold < 1.0:
+        raise AgoppError(f"iou_threshold must be a number in [0, 1), got {iou_threshold!r}")
+    out = np.empty((len(keep), 7))
+    if len(keep):
+        _fuse_kernel(b, scores.astype(np.float64), labels.astype(np.int64), keep.astype(np.int64),
+                     float(iou_threshold), _SIGN_X, _SIGN_Y, out)
+    return out.astype(np.float32)
