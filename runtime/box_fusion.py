@@ -25,8 +25,7 @@ import numpy as np
 from numba import njit
 
 from .errors import AgoppError
-from .iou import (_MAX_POLY, _SIGN_X, _SIGN_Y, _corner_offsets_kernel, _half_diagonals_kernel, _is_apart, _pair_iou,
-                  check_boxes)
+from .iou import _SIGN_X, _SIGN_Y, _is_apart, _pair_iou, _pairwise_setup, check_boxes
 
 
 @njit(cache=True)
@@ -39,12 +38,7 @@ def _fold(d, period):
 def _fuse_kernel(boxes, scores, labels, keep, iou_threshold, sign_x, sign_y, out):
     """boxes (K, 7) float64, scores (K,) float64, labels (K,) int64, keep (D,) int64 ->
     out (D, 7) float64, the fused box of each kept one."""
-    off = np.empty((boxes.shape[0], 4, 2))
-    _corner_offsets_kernel(boxes, sign_x, sign_y, off)
-    radius = np.empty(boxes.shape[0])
-    _half_diagonals_kernel(boxes, radius)
-    buf_in = np.empty((_MAX_POLY, 2))
-    buf_out = np.empty((_MAX_POLY, 2))
+    off, radius, buf_in, buf_out = _pairwise_setup(boxes, sign_x, sign_y)
     acc = np.empty(7)
     for r in range(keep.shape[0]):
         k = keep[r]

@@ -74,6 +74,17 @@ def _half_diagonals_kernel(boxes, out):
 
 
 @njit(cache=True)
+def _pairwise_setup(boxes, sign_x, sign_y):
+    """What a kernel comparing boxes among themselves needs for `_is_apart` and `_pair_iou`:
+    (corner offsets (N, 4, 2), circumradii (N,), two clipping buffers)."""
+    off = np.empty((boxes.shape[0], 4, 2))
+    _corner_offsets_kernel(boxes, sign_x, sign_y, off)
+    radius = np.empty(boxes.shape[0])
+    _half_diagonals_kernel(boxes, radius)
+    return off, radius, np.empty((_MAX_POLY, 2)), np.empty((_MAX_POLY, 2))
+
+
+@njit(cache=True)
 def _is_apart(a, i, radius_a, b, j, radius_b):
     """True when the circumcircles of a[i] and b[j] do not overlap: no need to clip. Callers
     test it before the clipping call, which costs far more in argument passing than this."""

@@ -15,8 +15,7 @@ import numpy as np
 from numba import njit
 
 from .errors import AgoppError
-from .iou import (_MAX_POLY, _SIGN_X, _SIGN_Y, _corner_offsets_kernel, _half_diagonals_kernel, _is_apart, _pair_iou,
-                  check_boxes)
+from .iou import _SIGN_X, _SIGN_Y, _is_apart, _pair_iou, _pairwise_setup, check_boxes
 
 
 @njit(cache=True)
@@ -24,12 +23,7 @@ def _rotated_nms_kernel(boxes, order, class_ids, n_classes, iou_threshold, max_c
                         sign_x, sign_y, keep):
     """boxes (K, 7) float64, order (K,) int64 (score descending, ties by index), class_ids
     (K,) int64 in [0, n_classes) -> number kept, their indices written to keep[:n] in order."""
-    off = np.empty((boxes.shape[0], 4, 2))
-    _corner_offsets_kernel(boxes, sign_x, sign_y, off)
-    radius = np.empty(boxes.shape[0])
-    _half_diagonals_kernel(boxes, radius)
-    buf_in = np.empty((_MAX_POLY, 2))
-    buf_out = np.empty((_MAX_POLY, 2))
+    off, radius, buf_in, buf_out = _pairwise_setup(boxes, sign_x, sign_y)
     n_seen = np.zeros(n_classes, dtype=np.int64)
     n_kept = 0
     for r in range(order.shape[0]):
