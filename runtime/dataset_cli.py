@@ -291,6 +291,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--image-size", help="WxH of the depth image (default: read from ROOT/training/depth/)")
     c = sub.add_parser("check", help="validate a dataset against DATASET.md, file by file")
     c.add_argument("root", type=Path)
+    m = sub.add_parser("merge", help="several dataset roots as one: frames renumbered in order, splits joined")
+    m.add_argument("roots", nargs="+", type=Path, help="dataset ROOTs, in the order their frames are numbered")
+    m.add_argument("--out", required=True, type=Path, help="the merged ROOT to write (must not exist)")
+    m.add_argument("--copy", action="store_true", help="copy the files (default: symbolic links to the sources)")
     return p
 
 
@@ -319,6 +323,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.command == "backproject":
             return _run_backproject(args)
+        if args.command == "merge":
+            from .dataset_merge import merge_datasets
+
+            counts = merge_datasets(args.roots, args.out, copy=args.copy)
+            splits = ", ".join(f"{s} {n}" for s, n in counts.items() if s != "frames")
+            print(f"wrote {args.out}: {counts['frames']} frames from {len(args.roots)} roots ({splits})")
+            return 0
         if args.command == "from-sustech":
             size = None if args.image_size is None else parse_image_size(args.image_size)
             n = convert_sustech(args.labels, args.calib, args.out, size)
