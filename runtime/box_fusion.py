@@ -25,7 +25,8 @@ import numpy as np
 from numba import njit
 
 from .errors import AgoppError
-from .iou import _SIGN_X, _SIGN_Y, _is_apart, _pair_iou, _pairwise_setup, check_boxes
+from .iou import _SIGN_X, _SIGN_Y, _is_apart, _pair_iou, _pairwise_setup
+from .nms import check_candidates
 
 
 @njit(cache=True)
@@ -84,17 +85,10 @@ def fuse_suppressed(boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray, k
     NMS's indices into them. Returns (D, 7) float32, in keep's order. Scores and labels are
     unchanged (they are the kept boxes': cand.scores[keep], cand.labels[keep]).
     """
-    b = check_boxes(boxes)
+    b = check_candidates(boxes, scores, labels)
     K = len(b)
-    if not isinstance(scores, np.ndarray) or scores.shape != (K,) or scores.dtype.kind != "f":
-        raise AgoppError(f"scores must be a float array of shape ({K},) matching the boxes, got "
-                         f"{getattr(scores, 'dtype', type(scores).__name__)} {getattr(scores, 'shape', '')}")
-    if not (np.isfinite(scores) & (scores >= 0)).all():
-        raise AgoppError(f"scores row {int(np.argmin(np.isfinite(scores) & (scores >= 0)))} is not a finite "
-                         f"score >= 0")
-    if not isinstance(labels, np.ndarray) or labels.shape != (K,) or labels.dtype.kind not in "iu":
-        raise AgoppError(f"labels must be an integer array of shape ({K},) matching the boxes, got "
-                         f"{getattr(labels, 'dtype', type(labels).__name__)} {getattr(labels, 'shape', '')}")
+    if (scores < 0).any():  # they are weights
+        raise AgoppError(f"scores row {int(np.argmax(scores < 0))} is not a finite score >= 0")
     if not isinstance(keep, np.ndarray) or keep.ndim != 1 or keep.dtype.kind not in "iu":
         raise AgoppError(f"keep must be a 1-D integer index array, got "
                          f"{getattr(keep, 'dtype', type(keep).__name__)} {getattr(keep, 'shape', '')}")

@@ -55,6 +55,22 @@ def _check_count(value, name: str) -> int:
     return int(value)
 
 
+def check_candidates(boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray) -> np.ndarray:
+    """Check decode's candidates as NMS and box fusion take them: (K, 7) boxes (check_boxes),
+    (K,) finite float scores, (K,) integer labels. Returns the boxes as check_boxes does."""
+    b = check_boxes(boxes)
+    K = len(b)
+    if not isinstance(scores, np.ndarray) or scores.shape != (K,) or scores.dtype.kind != "f":
+        raise AgoppError(f"scores must be a float array of shape ({K},) matching the boxes, got "
+                         f"{getattr(scores, 'dtype', type(scores).__name__)} {getattr(scores, 'shape', '')}")
+    if not np.isfinite(scores).all():
+        raise AgoppError(f"scores row {int(np.argmin(np.isfinite(scores)))} is not finite")
+    if not isinstance(labels, np.ndarray) or labels.shape != (K,) or labels.dtype.kind not in "iu":
+        raise AgoppError(f"labels must be an integer array of shape ({K},) matching the boxes, got "
+                         f"{getattr(labels, 'dtype', type(labels).__name__)} {getattr(labels, 'shape', '')}")
+    return b
+
+
 def rotated_nms(
     boxes: np.ndarray,
     scores: np.ndarray,
@@ -69,16 +85,8 @@ def rotated_nms(
     scores (K,) float, labels (K,) int32 class ids. Returns keep (D,) int64: indices into
     the input, score descending (ties by lower index), D <= max_detections.
     """
-    b = check_boxes(boxes)
+    b = check_candidates(boxes, scores, labels)
     K = len(b)
-    if not isinstance(scores, np.ndarray) or scores.shape != (K,) or scores.dtype.kind != "f":
-        raise AgoppError(f"scores must be a float array of shape ({K},) matching the boxes, got "
-                         f"{getattr(scores, 'dtype', type(scores).__name__)} {getattr(scores, 'shape', '')}")
-    if not np.isfinite(scores).all():
-        raise AgoppError(f"scores row {int(np.argmin(np.isfinite(scores)))} is not finite")
-    if not isinstance(labels, np.ndarray) or labels.shape != (K,) or labels.dtype.kind not in "iu":
-        raise AgoppError(f"labels must be an integer array of shape ({K},) matching the boxes, got "
-                         f"{getattr(labels, 'dtype', type(labels).__name__)} {getattr(labels, 'shape', '')}")
     if isinstance(iou_threshold, bool) or not isinstance(iou_threshold, (int, float, np.floating)) \
             or not math.isfinite(iou_threshold):
         raise AgoppError(f"iou_threshold must be a finite number, got {iou_threshold!r}")
