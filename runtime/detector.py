@@ -113,9 +113,9 @@ class Detector:
             keep = rotated_nms(cand.boxes, cand.scores, cand.labels, post.nms_iou, post.max_candidates,
                                post.max_detections)
         with t("box_fusion"):
-            boxes, labels = cand.boxes[keep], cand.labels[keep]
-            if self.box_fusion:
-                boxes = fuse_suppressed(cand.boxes, cand.scores, cand.labels, keep, post.box_fusion_iou)
+            labels = cand.labels[keep]
+            boxes = fuse_suppressed(cand.boxes, cand.scores, cand.labels, keep, post.box_fusion_iou) \
+                if self.box_fusion else cand.boxes[keep]
         with t("pothole_heights"):
             if self.pothole_heights:
                 boxes, _ = pothole_heights_from_points(boxes, labels, points, self._pothole_label,
