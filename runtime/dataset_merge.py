@@ -33,7 +33,6 @@ def merge_datasets(sources: list[Path], out: Path, copy: bool = False) -> dict[s
         raise AgoppError(f"merge needs at least two dataset roots, got {len(sources)}")
     if out.exists() or out.is_symlink():
         raise AgoppError(f"{out} exists: merge writes a new dataset root")
-    out.parent.mkdir(parents=True, exist_ok=True)
     # Plan first (every check before the first file is written), then write.
     new_ids: list[dict[str, str]] = []
     n = 0
@@ -58,6 +57,7 @@ def merge_datasets(sources: list[Path], out: Path, copy: bool = False) -> dict[s
                 if fid not in id_map:
                     raise AgoppError(f"{f}: not a file of any frame of {root} (no depth image {fid}.png)")
                 links.append((f, folder.name, f"{id_map[fid]}{dot}{ext}"))
+    out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
     try:
         for src, folder, name in links:
