@@ -2,8 +2,9 @@
 
 NMS keeps the best-scored candidate of a cluster and throws the others away, though each is
 an independent regression of the same object from another anchor or cell. Their mean is a
-better box than any one of them (weighted box fusion, Solovyev et al. 2021; on this
-project's val split it raised 3D AP@0.5 by 3 for potholes and 2.5 for trees, see README).
+better box than any one of them (weighted box fusion, Solovyev et al. 2021). With the previous
+release's weights it raised val mAP by 2.8 and test mAP by 2.5; with the shipped weights its
+effect is mixed, from -2.7 to +2.6 by set (README, Results).
 
 For a kept box k, the members are the candidates of its class whose BEV IoU with k is
 strictly above `iou_threshold`, k itself included. Weighted by score, the fused box is
