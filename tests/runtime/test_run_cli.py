@@ -85,20 +85,28 @@ def test_pixel_stride_forces_the_back_projection_stride(dataset, model_dir, tmp_
     assert "--pixel-stride must be >= 1" in capsys.readouterr().err
 
 
-def test_raw_heights_keeps_the_networks_pothole_z_and_depth(dataset, model_dir, tmp_path, capsys):
+def stage_off_and_on(dataset, model_dir, tmp_path, flag, **stage_off):
+    """The first test frame through `agopp-run ... flag --jsonl`, checked against a Detector built
+    with stage_off, then (stage off, stage on) Detections of that frame."""
     from agopp.runtime.detector import Detector
     from agopp.runtime.sources.replay import open_replay
 
-    assert run("--replay", dataset, "--split", "test", "--model", model_dir, "--precision", "fp32", "--raw-heights",
-               "--jsonl", tmp_path / "raw.jsonl") == 0
-    got = json.loads((tmp_path / "raw.jsonl").read_text().splitlines()[0])["detections"]
+    assert run("--replay", dataset, "--split", "test", "--model", model_dir, "--precision", "fp32", flag,
+               "--jsonl", tmp_path / "off.jsonl") == 0
+    got = json.loads((tmp_path / "off.jsonl").read_text().splitlines()[0])["detections"]
     frame = next(iter(open_replay(dataset, "test")))
-    raw = Detector(model_dir, "fp32", pothole_heights=False).detect(frame)
-    measured = Detector(model_dir, "fp32").detect(frame)
-    np.testing.assert_allclose([d["box"] for d in got], raw.boxes, atol=1e-4)
+    off = Detector(model_dir, "fp32", **stage_off).detect(frame)
+    on = Detector(model_dir, "fp32").detect(frame)
+    np.testing.assert_allclose([d["box"] for d in got], off.boxes, atol=1e-4)
+    # neither stage changes the number of boxes, their labels or scores
+    np.testing.assert_array_equal(off.labels, on.labels)
+    np.testing.assert_array_equal(off.scores, on.scores)
+    return off, on
+
+
+def test_raw_heights_keeps_the_networks_pothole_z_and_depth(dataset, model_dir, tmp_path):
+    raw, measured = stage_off_and_on(dataset, model_dir, tmp_path, "--raw-heights", pothole_heights=False)
     # the stage moves only the potholes' z and dz, and on this ground it moves some of them
-    np.testing.assert_array_equal(raw.labels, measured.labels)
-    np.testing.assert_array_equal(raw.scores, measured.scores)
     pothole = raw.labels == 0
     assert pothole.any()
     np.testing.assert_array_equal(raw.boxes[~pothole], measured.boxes[~pothole])
@@ -107,19 +115,7 @@ def test_raw_heights_keeps_the_networks_pothole_z_and_depth(dataset, model_dir, 
 
 
 def test_no_box_fusion_keeps_the_boxes_nms_kept(dataset, model_dir, tmp_path):
-    from agopp.runtime.detector import Detector
-    from agopp.runtime.sources.replay import open_replay
-
-    assert run("--replay", dataset, "--split", "test", "--model", model_dir, "--precision", "fp32", "--no-box-fusion",
-               "--jsonl", tmp_path / "nms.jsonl") == 0
-    got = json.loads((tmp_path / "nms.jsonl").read_text().splitlines()[0])["detections"]
-    frame = next(iter(open_replay(dataset, "test")))
-    kept = Detector(model_dir, "fp32", box_fusion=False).detect(frame)
-    fused = Detector(model_dir, "fp32").detect(frame)
-    np.testing.assert_allclose([d["box"] for d in got], kept.boxes, atol=1e-4)
-    # fusion moves boxes, never their number, labels or scores
-    np.testing.assert_array_equal(kept.labels, fused.labels)
-    np.testing.assert_array_equal(kept.scores, fused.scores)
+    kept, fused = stage_off_and_on(dataset, model_dir, tmp_path, "--no-box-fusion", box_fusion=False)
     assert len(kept) and not np.allclose(kept.boxes, fused.boxes, atol=1e-4)
 
 
