@@ -2,11 +2,13 @@
 eager-PyTorch baseline on the same frames in the same run.
 
     python -m benchmarks.hz --data ROOT [--split test] [--model MODEL_DIR] [--frames 200]
-                            [--threads N] [--json OUT]
+                            [--threads N] [--mirror-pass] [--json OUT]
 
 Depth frames are read into memory first; each detector gets warm-up frames, then every
 frame's wall time (depth in memory -> detections out) and its stage times are kept.
-Hz is 1000 / the median frame time; latency p50/p95 are over the same frames.
+Hz is 1000 / the median frame time; latency p50/p95 are over the same frames. --mirror-pass also
+times each precision with the network's second pass over the mirrored cloud (runtime/mirror_pass.py),
+reported as "fp32 mirror pass" and "int8 mirror pass".
 """
 
 from __future__ import annotations
@@ -35,8 +37,9 @@ def load_frames(root: Path, split: str | None, n_frames: int) -> list:
     return [frames[i % len(frames)] for i in range(max(n_frames, len(frames)))]
 
 
-def run_runtime(model_dir: Path, precision: str, frames: list, threads: int, warmup: int) -> dict:
-    det = Detector(model_dir, precision=precision, threads=threads)
+def run_runtime(model_dir: Path, precision: str, frames: list, threads: int, warmup: int,
+                mirror_pass: bool | None = None) -> dict:
+    det = Detector(model_dir, precision=precision, threads=threads, mirror_pass=mirror_pass)
     det.warm_up()
     for f in frames[:warmup]:
         det.detect(f)
@@ -98,6 +101,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--warmup", type=int, default=20)
     p.add_argument("--threads", type=int, default=os.cpu_count())
     p.add_argument("--no-baseline", action="store_true")
+    p.add_argument("--mirror-pass", action="store_true", help="also time each precision with the mirror pass")
     p.add_argument("--json", type=Path, default=None)
     return p
 
@@ -109,14 +113,18 @@ def main(argv: list[str] | None = None) -> int:
     out: dict = {"hz": {}, "default": default_precision(args.model), "latency_ms": {}, "stages_ms": {},
                  "threads": args.threads, "frames": len(frames), "machine": machine()}
     runs = {}
-    for prec in precisions:
-        r = run_runtime(args.model, prec, frames, args.threads, args.warmup)
-        runs[prec] = r
+    setups = [(prec, None) for prec in precisions]
+    if args.mirror_pass:
+        setups += [(prec, True) for prec in precisions]
+    for prec, mirror in setups:
+        name = f"{prec} mirror pass" if mirror else prec
+        r = run_runtime(args.model, prec, frames, args.threads, args.warmup, mirror)
+        runs[name] = r
         s = summarize(r["wall_ms"])
-        out["hz"][prec] = s["hz"]
-        out["latency_ms"][prec] = {"p50": s["p50"], "p95": s["p95"]}
-        out["stages_ms"][prec] = {k: round(v, 3) for k, v in r["stages_p50"].items()}
-        print(f"{prec}: {s['hz']} Hz, p50 {s['p50']} ms, p95 {s['p95']} ms", file=sys.stderr)
+        out["hz"][name] = s["hz"]
+        out["latency_ms"][name] = {"p50": s["p50"], "p95": s["p95"]}
+        out["stages_ms"][name] = {k: round(v, 3) for k, v in r["stages_p50"].items()}
+        print(f"{name}: {s['hz']} Hz, p50 {s['p50']} ms, p95 {s['p95']} ms", file=sys.stderr)
     checkpoint = args.checkpoint or args.model / "model.pth"
     if not args.no_baseline and checkpoint.is_file():
         b = run_baseline(checkpoint, frames, args.threads, args.warmup)
@@ -129,7 +137,7 @@ def main(argv: list[str] | None = None) -> int:
         out["baseline_same_counts"] = runs["fp32"]["detections"] == b["detections"] if "fp32" in runs else None
         print(f"baseline: {s['hz']} Hz; ours ({out['default']}) / baseline = {out['ratio_vs_baseline']}x",
               file=sys.stderr)
-    for prec in precisions:
+    for prec in out["stages_ms"]:
         total = sum(out["stages_ms"][prec].values())
         print(f"\n{prec} stage p50 ms (share):", file=sys.stderr)
         for k, v in out["stages_ms"][prec].items():

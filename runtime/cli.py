@@ -71,6 +71,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="keep the network's pothole z and depth (skip measuring them in the cloud)")
     p.add_argument("--no-box-fusion", action="store_true",
                    help="keep the boxes NMS kept (skip fusing each with the candidates it suppressed)")
+    p.add_argument("--mirror-pass", action=argparse.BooleanOptionalAction, default=None,
+                   help="also run the network on the cloud mirrored left-right and join both passes' boxes "
+                        "(about 1.7x the frame time; default: the model's post.mirror_pass)")
     p.add_argument("--loop", action="store_true", help="replay again from the start when the source ends")
     p.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
     p.add_argument("--jsonl", metavar="FILE", help="write one JSON line per frame")
@@ -181,7 +184,7 @@ def make_detector(args: argparse.Namespace):
         raise AgoppError(f"--pixel-stride must be >= 1, got {args.pixel_stride}")
     return Detector(model_dir, precision=precision, threads=args.threads, score_threshold=args.score_threshold,
                     pixel_stride=args.pixel_stride, pothole_heights=False if args.raw_heights else None,
-                    box_fusion=False if args.no_box_fusion else None)
+                    box_fusion=False if args.no_box_fusion else None, mirror_pass=args.mirror_pass)
 
 
 class Sinks:

@@ -147,6 +147,8 @@ class PostprocessConfig:
     # this BEV IoU with it, itself included (runtime/box_fusion.py)
     box_fusion: bool = True
     box_fusion_iou: float = 0.5
+    # A second network pass over the cloud mirrored left-right, joined before NMS (runtime/mirror_pass.py)
+    mirror_pass: bool = False
     # Pothole z and dz measured in the cloud around and inside the box (runtime/pothole_heights.py)
     pothole_heights_from_points: bool = True
     pothole_rim_ring: float = 1.2  # the ring 1 < r <= this, r in units of the box's half sizes
@@ -154,7 +156,8 @@ class PostprocessConfig:
 
     # Added after format 1 files were written: a file without them means their default.
     ADDED_AFTER_FORMAT_1: typing.ClassVar[tuple[str, ...]] = (
-        "box_fusion", "box_fusion_iou", "pothole_heights_from_points", "pothole_rim_ring", "pothole_rim_percentile")
+        "box_fusion", "box_fusion_iou", "mirror_pass", "pothole_heights_from_points", "pothole_rim_ring",
+        "pothole_rim_percentile")
 
     def validate(self) -> "PostprocessConfig":
         if not 0.0 <= self.box_fusion_iou < 1.0:

@@ -21,6 +21,7 @@ from .anchors import BOX_CODE_SIZE, DIR_OFFSET_RAD, N_DIR_BINS
 from .arrays import Detections, HeadMaps
 from .box_fusion import fuse_suppressed
 from .config import PostprocessConfig
+from .mirror_pass import join_passes, mean_pass_scores
 from .nms import rotated_nms
 
 
@@ -155,14 +156,22 @@ def decode(head_maps: HeadMaps, anchors: np.ndarray, n_classes: int, score_thres
 
 
 def postprocess(head_maps: HeadMaps, anchors: np.ndarray, post: PostprocessConfig,
-                frame_id: str | None = None, box_fusion: bool | None = None) -> Detections:
+                frame_id: str | None = None, box_fusion: bool | None = None,
+                mirrored: HeadMaps | None = None) -> Detections:
     """decode() then per-class rotated NMS (runtime.nms), then each kept box fused with the
     candidates it suppressed (runtime.box_fusion; box_fusion None: as post.box_fusion) ->
-    Detections, best score first. The class count is the cls map's channels over the anchors per cell."""
+    Detections, best score first. The class count is the cls map's channels over the anchors per cell.
+    mirrored: the head maps of the mirrored cloud (runtime.mirror_pass), joined before NMS."""
     n_classes = head_maps.cls.shape[1] // anchors.shape[2]
     cand = decode(head_maps, anchors, n_classes, post.score_threshold, post.max_candidates)
-    keep = rotated_nms(cand.boxes, cand.scores, cand.labels, post.nms_iou, post.max_candidates, post.max_detections)
+    if mirrored is None:
+        boxes, scores, labels, pass_index = cand.boxes, cand.scores, cand.labels, None
+    else:
+        cand_m = decode(mirrored, anchors, n_classes, post.score_threshold, post.max_candidates)
+        boxes, scores, labels, pass_index = join_passes(cand, cand_m)
+    keep = rotated_nms(boxes, scores, labels, post.nms_iou, len(boxes), post.max_detections)
     fuse = post.box_fusion if box_fusion is None else box_fusion
-    boxes = fuse_suppressed(cand.boxes, cand.scores, cand.labels, keep, post.box_fusion_iou) if fuse \
-        else cand.boxes[keep]
-    return Detections(boxes, cand.labels[keep], cand.scores[keep], frame_id)
+    kept = fuse_suppressed(boxes, scores, labels, keep, post.box_fusion_iou) if fuse else boxes[keep]
+    kept_scores = scores[keep] if pass_index is None else \
+        mean_pass_scores(boxes, scores, labels, pass_index, keep, post.box_fusion_iou)
+    return Detections(kept, labels[keep], kept_scores, frame_id)

@@ -5,7 +5,8 @@
 
 Stages, each timed under its fixed name: backproject -> pillarize -> pfn -> scatter ->
 backbone_head -> decode -> nms -> box_fusion -> pothole_heights. Buffers are allocated once here; a stage's
-output is a view into them and lasts until the next frame.
+output is a view into them and lasts until the next frame. With the mirror pass (runtime/mirror_pass.py),
+pillarize through decode run a second time on the mirrored cloud, timed under the same names.
 """
 
 from __future__ import annotations
@@ -19,10 +20,11 @@ from .arrays import Detections, HeadMaps, Pillars
 from .backproject import CropRange, backproject_depth, backproject_within_capacity
 from .box_fusion import fuse_suppressed
 from .config import ModelConfig
-from .decode import DecodeBuffers, decode
+from .decode import Candidates, DecodeBuffers, decode
 from .errors import AgoppError
 from .frames import DepthFrame
 from .geometry import Intrinsics, Mount
+from .mirror_pass import join_passes, mean_pass_scores, mirror_points_y
 from .nms import rotated_nms
 from .pillars import PillarBuffers, pillarize, scatter
 from .pothole_heights import pothole_heights_from_points, pothole_label
@@ -33,7 +35,8 @@ from .timing import StageTimer
 class Detector:
     def __init__(self, model_dir: str | Path, precision: str = "fp32", threads: int | None = None,
                  pixel_stride: int | None = None, score_threshold: float | None = None,
-                 pothole_heights: bool | None = None, box_fusion: bool | None = None):
+                 pothole_heights: bool | None = None, box_fusion: bool | None = None,
+                 mirror_pass: bool | None = None):
         self.sessions = ModelSessions.open(model_dir, precision, threads)
         self.precision = precision
         self.config: ModelConfig = self.sessions.config
@@ -47,6 +50,8 @@ class Detector:
             else bool(pothole_heights)
         # None: as the config's post.box_fusion; False keeps the boxes NMS kept as they are
         self.box_fusion = self.config.post.box_fusion if box_fusion is None else bool(box_fusion)
+        # None: as the config's post.mirror_pass; True also runs the network on the mirrored cloud
+        self.mirror_pass = self.config.post.mirror_pass if mirror_pass is None else bool(mirror_pass)
         g, n = self.config.grid, self.config.network
         ny, nx = g.shape
         self._points = np.empty((g.max_points, 4), np.float32)
@@ -55,6 +60,10 @@ class Detector:
         self._crop = CropRange.from_grid(g)
         self.anchors = anchor_grid(self.config)
         self._decode = DecodeBuffers.allocate(int(np.prod(self.anchors.shape[:3])), self.config.post.max_candidates)
+        # the mirrored pass's own points and candidates: the first pass's must survive it
+        self._points_mirrored = np.empty_like(self._points) if self.mirror_pass else None
+        self._decode_mirrored = DecodeBuffers.allocate(int(np.prod(self.anchors.shape[:3])),
+                                                       self.config.post.max_candidates) if self.mirror_pass else None
         self._ring_z = np.empty(g.max_points, np.float64)
         self._pothole_label = pothole_label(self.config.classes)
         self.timer = StageTimer()
@@ -100,6 +109,33 @@ class Detector:
             # No valid depth inside the grid: no evidence, so no boxes (the network would
             # still score anchors on an all-zero pseudo-image).
             return Detections.empty(frame.frame_id, t.end_frame())
+        cand = self._candidates(pillars, self._decode)
+        boxes, scores, labels, pass_index = cand.boxes, cand.scores, cand.labels, None
+        if self.mirror_pass:
+            # both passes' stages add into the same timers: a stage's time is what it costs the frame
+            with t("pillarize"):
+                mirrored = self.pillars_of(mirror_points_y(points, self._points_mirrored))
+            if mirrored.n_pillars:
+                boxes, scores, labels, pass_index = join_passes(cand, self._candidates(mirrored, self._decode_mirrored))
+        with t("nms"):
+            keep = rotated_nms(boxes, scores, labels, post.nms_iou, len(boxes), post.max_detections)
+        with t("box_fusion"):
+            kept = fuse_suppressed(boxes, scores, labels, keep, post.box_fusion_iou) if self.box_fusion \
+                else boxes[keep]
+            kept_scores = scores[keep] if pass_index is None else \
+                mean_pass_scores(boxes, scores, labels, pass_index, keep, post.box_fusion_iou)
+        # keep is an index array, so these are copies out of the decode buffers
+        kept_labels = labels[keep]
+        with t("pothole_heights"):
+            if self.pothole_heights:
+                kept, _ = pothole_heights_from_points(kept, kept_labels, points, self._pothole_label,
+                                                      post.pothole_rim_ring, post.pothole_rim_percentile, self._ring_z)
+        stage_ms = t.end_frame()
+        return Detections(np.ascontiguousarray(kept, np.float32), kept_labels, kept_scores, frame.frame_id, stage_ms)
+
+    def _candidates(self, pillars: Pillars, buffers: DecodeBuffers) -> Candidates:
+        """One pass of the network over pillarized points, decoded into `buffers`."""
+        t, post = self.timer, self.config.post
         with t("pfn"):
             vectors = self.pillar_vectors(pillars)
         with t("scatter"):
@@ -107,23 +143,8 @@ class Detector:
         with t("backbone_head"):
             maps = self.head_maps(pseudo)
         with t("decode"):
-            cand = decode(maps, self.anchors, len(self.config.classes), self.score_threshold, post.max_candidates,
-                          self._decode)
-        with t("nms"):
-            keep = rotated_nms(cand.boxes, cand.scores, cand.labels, post.nms_iou, post.max_candidates,
-                               post.max_detections)
-        with t("box_fusion"):
-            labels = cand.labels[keep]
-            boxes = fuse_suppressed(cand.boxes, cand.scores, cand.labels, keep, post.box_fusion_iou) \
-                if self.box_fusion else cand.boxes[keep]
-        with t("pothole_heights"):
-            if self.pothole_heights:
-                boxes, _ = pothole_heights_from_points(boxes, labels, points, self._pothole_label,
-                                                       post.pothole_rim_ring, post.pothole_rim_percentile, self._ring_z)
-        stage_ms = t.end_frame()
-        # keep is an index array, so boxes and labels are already copies out of the decode buffers
-        return Detections(np.ascontiguousarray(boxes, np.float32), labels, cand.scores[keep],
-                          frame.frame_id, stage_ms)
+            return decode(maps, self.anchors, len(self.config.classes), self.score_threshold, post.max_candidates,
+                          buffers)
 
     def detect_depth(self, depth: np.ndarray, intrinsics: Intrinsics, mount: Mount, depth_scale: float = 0.001,
                      image: np.ndarray | None = None, frame_id: str = "") -> Detections:
@@ -142,6 +163,9 @@ class Detector:
         fuse_suppressed(boxes, np.array([0.9, 0.8], np.float32), np.zeros(2, np.int32), np.zeros(1, np.int64), 0.5)
         pothole_heights_from_points(boxes, np.zeros(2, np.int32), np.zeros((8, 4), np.float32), 0,
                                     ring_buffer=self._ring_z)
+        if self.mirror_pass:
+            mean_pass_scores(boxes, np.array([0.9, 0.8], np.float32), np.zeros(2, np.int32), np.arange(2),
+                             np.zeros(1, np.int64), 0.5)
         self.timer.reset()
 
 

@@ -72,6 +72,12 @@ def test_hz_writes_the_documented_json(tmp_path, tiny_config):
     assert set(out["hz"]) == {"fp32"} and out["default"] == "fp32" and out["frames"] == 8
     assert set(out["stages_ms"]["fp32"]) == {"backproject", "pillarize", "pfn", "scatter", "backbone_head", "decode", "nms", "box_fusion", "pothole_heights"}
     assert out["baseline_hz"] > 0 and out["ratio_vs_baseline"] > 0 and out["threads"] >= 1
+    # --mirror-pass adds each precision with the second pass, its stages timed under the same names
+    assert main(["--data", SAMPLE, "--model", str(tmp_path / "m"), "--frames", "4", "--warmup", "1", "--no-baseline",
+                 "--mirror-pass", "--json", str(tmp_path / "hz2.json")]) == 0
+    out = json.loads((tmp_path / "hz2.json").read_text())
+    assert set(out["hz"]) == {"fp32", "fp32 mirror pass"} and "baseline_hz" not in out
+    assert set(out["stages_ms"]["fp32 mirror pass"]) == set(out["stages_ms"]["fp32"])
 
 
 def test_resized_frame_keeps_each_pixels_ray():

@@ -16,6 +16,7 @@ truth as per-frame arrays: no zero padding.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -31,7 +32,7 @@ from agopp.runtime.geometry import vehicle_box_from_label
 from agopp.runtime.kitti_io import read_calib, read_depth_png, read_image, read_imageset, read_labels, read_velodyne
 from agopp.runtime.pillars import PillarBuffers, pillarize
 
-from .augment import AugmentConfig, GTDatabase, augment_frame
+from .augment import AugmentConfig, GTDatabase, augment_frame, flip_y
 from .targets import Targets, assign_targets
 
 
@@ -131,7 +132,7 @@ class FrameDataset(Dataset):
 
     def __init__(self, root: str | Path, split: str, cfg: ModelConfig, *, augment: AugmentConfig | None = None,
                  database: GTDatabase | None = None, use_velodyne: bool = False, max_frames: int | None = None,
-                 assigner: str = "nearest", seed: int = 0, cache_frames: bool = False):
+                 assigner: str = "nearest", seed: int = 0, cache_frames: bool = False, mirror_y: bool = False):
         self.root = Path(root)
         self.cfg = cfg
         ids = read_imageset(root, split)
@@ -143,6 +144,8 @@ class FrameDataset(Dataset):
         self.seed = seed
         self.epoch = 0
         self.cache_frames = cache_frames
+        # every frame left-right mirrored, for the mirror pass of prediction (runtime/mirror_pass.py)
+        self.mirror_y = mirror_y
         self._cache: dict[int, Frame] = {}
         self._anchors = anchor_grid(cfg).reshape(-1, 7)
         self._anchor_labels = np.tile(anchor_classes(cfg), len(self._anchors) // cfg.n_anchors_per_cell)
@@ -150,6 +153,12 @@ class FrameDataset(Dataset):
 
     def __len__(self) -> int:
         return len(self.frame_ids)
+
+    def mirrored(self) -> "FrameDataset":
+        """The same frames, left-right mirrored (y -> -y), unaugmented, for prediction."""
+        m = copy.copy(self)
+        m.mirror_y, m.augment, m._buffers = True, None, None
+        return m
 
     def set_epoch(self, epoch: int) -> None:
         self.epoch = epoch
@@ -165,6 +174,8 @@ class FrameDataset(Dataset):
     def __getitem__(self, i: int) -> Sample:
         f = self.frame(i)
         points, boxes, labels = f.points, f.gt_boxes, f.gt_labels
+        if self.mirror_y:
+            points, boxes = flip_y(points, boxes)
         if self.augment is not None:
             rng = np.random.default_rng((self.seed, self.epoch, i))
             points, boxes, labels = augment_frame(points, boxes, labels, f.other_boxes, self.augment, rng,

@@ -394,6 +394,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="--model: keep the network's pothole z and depth (skip measuring them in the cloud)")
     p.add_argument("--no-box-fusion", action="store_true",
                    help="--model: keep the boxes NMS kept (skip fusing each with the candidates it suppressed)")
+    p.add_argument("--mirror-pass", action=argparse.BooleanOptionalAction, default=None,
+                   help="--model: also run the network on the mirrored cloud and join both passes' boxes "
+                        "(default: the model's post.mirror_pass)")
     p.add_argument("--json", metavar="OUT", help="write the figures as JSON to OUT ('-': stdout, table to stderr)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
@@ -404,7 +407,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if (args.pred is None) == (args.model is None):
             raise AgoppError("give exactly one of --pred DIR (prediction files) and --model CKPT (a checkpoint to run)")
-        for flag, given in (("--raw-heights", args.raw_heights), ("--no-box-fusion", args.no_box_fusion)):
+        for flag, given in (("--raw-heights", args.raw_heights), ("--no-box-fusion", args.no_box_fusion),
+                            ("--mirror-pass", args.mirror_pass is not None)):
             if given and args.model is None:
                 raise AgoppError(f"{flag} applies to --model only (prediction files are scored as they are)")
         if args.model is not None:
@@ -413,7 +417,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             result = evaluate_checkpoint(args.model, args.data, args.split, device=args.device,
                                          progress=not args.no_progress,
                                          pothole_heights=False if args.raw_heights else None,
-                                         box_fusion=False if args.no_box_fusion else None)
+                                         box_fusion=False if args.no_box_fusion else None,
+                                         mirror_pass=args.mirror_pass)
         else:
             result = evaluate_dataset(args.data, args.split, args.pred, progress=not args.no_progress)
         text = json.dumps(result.to_json_dict(), indent=2) + "\n"

@@ -81,10 +81,7 @@ def test_truncated_or_missing_model_refused(exported, tmp_path):
         ModelSessions.open(out)
 
 
-def torch_detections(model, cfg, detector, frame):
-    """The PyTorch model on the same pillars, decoded by the runtime's postprocess, Pothole heights
-    measured by the numpy twin of the baseline."""
-    points = detector.points_of(frame).copy()
+def torch_head_maps(model, cfg, detector, points):
     pillars = detector.pillars_of(points)
     with torch.no_grad():
         vectors = model.pillar_net(torch.from_numpy(pillars.features.copy()), torch.from_numpy(pillars.n_points.copy()))
@@ -93,25 +90,38 @@ def torch_detections(model, cfg, detector, frame):
         cells = torch.from_numpy(pillars.cells.astype(np.int64))
         pseudo[0, :, cells[:, 0], cells[:, 1]] = vectors.T
         maps = model.backbone_head(pseudo)
-    head = HeadMaps(*(m.numpy() for m in maps))
-    det = postprocess(head, detector.anchors, cfg.post)
+    return HeadMaps(*(m.numpy() for m in maps))
+
+
+def torch_detections(model, cfg, detector, frame, mirror_pass=False):
+    """The PyTorch model on the same pillars (and, for the mirror pass, on the pillars of the cloud
+    with y negated), decoded by the runtime's postprocess, Pothole heights measured by the numpy
+    twin of the baseline."""
+    points = detector.points_of(frame).copy()
+    head = torch_head_maps(model, cfg, detector, points)
+    mirrored = torch_head_maps(model, cfg, detector, points * np.float32([1, -1, 1, 1])) if mirror_pass else None
+    det = postprocess(head, detector.anchors, cfg.post, mirrored=mirrored)
     boxes = numpy_pothole_heights(det.boxes, det.labels, points, cfg.classes.index("Pothole"), cfg)
     return dataclasses.replace(det, boxes=boxes)
 
 
-@pytest.mark.parametrize("seed", range(3))
-def test_runtime_detections_match_pytorch(tmp_path, tiny_config, seed):
+@pytest.mark.parametrize("seed,mirror_pass", [(0, False), (1, False), (2, False), (0, True), (1, True)])
+def test_runtime_detections_match_pytorch(tmp_path, tiny_config, seed, mirror_pass):
     model = spread_model(tiny_config, seed)
     export_fp32(model, tiny_config, tmp_path / "m")
-    detector = Detector(tmp_path / "m")
+    detector = Detector(tmp_path / "m", mirror_pass=mirror_pass)
     frame = synthetic_ground_frame(96, 64)
     got = detector.detect(frame)
-    want = torch_detections(model, tiny_config, detector, frame)
+    want = torch_detections(model, tiny_config, detector, frame, mirror_pass)
     assert len(want) > 3, "the test model must produce detections"
     np.testing.assert_array_equal(got.labels, want.labels)
     np.testing.assert_allclose(got.boxes, want.boxes, atol=1e-3)
     np.testing.assert_allclose(got.scores, want.scores, atol=1e-4)
     assert set(got.stage_ms) == {"backproject", "pillarize", "pfn", "scatter", "backbone_head", "decode", "nms", "box_fusion", "pothole_heights", "total"}
+    if mirror_pass:
+        # the mirror pass changes the scores: each is the mean of both passes' best for its box
+        single = Detector(tmp_path / "m").detect(frame)
+        assert len(single) != len(got) or not np.allclose(single.scores, got.scores, atol=1e-4)
 
 
 def test_empty_frame_gives_no_detections(exported):

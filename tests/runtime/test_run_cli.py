@@ -119,6 +119,26 @@ def test_no_box_fusion_keeps_the_boxes_nms_kept(dataset, model_dir, tmp_path):
     assert len(kept) and not np.allclose(kept.boxes, fused.boxes, atol=1e-4)
 
 
+def test_mirror_pass_runs_the_detector_with_its_second_pass(dataset, model_dir, tmp_path):
+    from agopp.runtime.detector import Detector
+    from agopp.runtime.sources.replay import open_replay
+
+    assert run("--replay", dataset, "--split", "test", "--model", model_dir, "--precision", "fp32", "--mirror-pass",
+               "--jsonl", tmp_path / "m.jsonl") == 0
+    got = json.loads((tmp_path / "m.jsonl").read_text().splitlines()[0])["detections"]
+    frame = next(iter(open_replay(dataset, "test")))
+    want = Detector(model_dir, "fp32", mirror_pass=True).detect(frame)
+    assert len(got) == len(want) > 0
+    np.testing.assert_allclose([d["box"] for d in got], want.boxes, atol=1e-4)
+    np.testing.assert_allclose([d["score"] for d in got], want.scores, atol=1e-4)
+    # --no-mirror-pass is the model's default here (post.mirror_pass is off)
+    assert run("--replay", dataset, "--split", "test", "--model", model_dir, "--precision", "fp32", "--no-mirror-pass",
+               "--jsonl", tmp_path / "s.jsonl") == 0
+    single = json.loads((tmp_path / "s.jsonl").read_text().splitlines()[0])["detections"]
+    np.testing.assert_allclose([d["score"] for d in single], Detector(model_dir, "fp32").detect(frame).scores, atol=1e-4)
+    assert [d["score"] for d in single] != [d["score"] for d in got]
+
+
 def test_depth_folder_replay_with_mount(tmp_path, model_dir, capsys):
     frame = synthetic_ground_frame(96, 64)
     folder = tmp_path / "rec"

@@ -99,6 +99,11 @@ def test_cli_refusals(tiny_dataset, tmp_path, capsys):
     assert "no checkpoint to resume" in capsys.readouterr().err
     assert main(["--data", str(tmp_path / "nowhere"), "--out", str(tmp_path / "r"), "--no-progress"]) == 2
     assert "error:" in capsys.readouterr().err
+    # a run folder that is a dangling symlink (its target not made yet): one clear line
+    (tmp_path / "link").symlink_to(tmp_path / "missing" / "run")
+    assert main(["--data", str(tiny_dataset), "--out", str(tmp_path / "link"), "--no-progress", "--epochs", "1"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "link: cannot create the run folder" in err and len(err.splitlines()) == 1
     small = args + ["--epochs", "1", "--batch-size", "2", "--no-augment", "--set", "grid.pixel_stride=1",
                     "--set", "network.layer_nums=[1,1,1]", "--set", "network.pfn_channels=16",
                     "--set", "network.layer_channels=[16,32,64]", "--set", "network.up_channels=[16,16,16]"]
@@ -182,8 +187,19 @@ def test_agopp_eval_model_scores_a_checkpoint(tiny_dataset, tmp_path, capsys):
                           "--json", str(tmp_path / "kept.json"), "--no-progress"]) == 0
     want_kept = evaluate.score_frames(load_gt_frames(tiny_dataset, [p.frame_id for p in kept], False), kept)
     assert json.loads((tmp_path / "kept.json").read_text()) == want_kept.to_json_dict()
+    # --mirror-pass: both passes joined, every score the mean of the passes' best
+    mirrored = predict_split(ckpt, tiny_dataset, "test", progress=False, mirror_pass=True)
+    # (this barely trained model scores nothing above 0.1: compare the low-score candidates)
+    low = predict_split(ckpt, tiny_dataset, "test", progress=False, score_threshold=0.0)
+    low_mirrored = predict_split(ckpt, tiny_dataset, "test", progress=False, score_threshold=0.0, mirror_pass=True)
+    assert sum(len(p.scores) for p in low) > 0
+    assert any(len(m.scores) != len(p.scores) or not np.allclose(m.scores, p.scores) for m, p in zip(low_mirrored, low))
+    assert evaluate.main(["--model", str(ckpt), "--data", str(tiny_dataset), "--split", "test", "--mirror-pass",
+                          "--json", str(tmp_path / "mirror.json"), "--no-progress"]) == 0
+    want_mirror = evaluate.score_frames(load_gt_frames(tiny_dataset, [p.frame_id for p in mirrored], False), mirrored)
+    assert json.loads((tmp_path / "mirror.json").read_text()) == want_mirror.to_json_dict()
     capsys.readouterr()
-    for flag in ("--raw-heights", "--no-box-fusion"):
+    for flag in ("--raw-heights", "--no-box-fusion", "--mirror-pass"):
         assert evaluate.main(["--pred", str(tmp_path), "--data", str(tiny_dataset), flag, "--no-progress"]) == 2
         assert f"{flag} applies to --model only" in capsys.readouterr().err
     assert evaluate.main(["--data", str(tiny_dataset), "--no-progress"]) == 2

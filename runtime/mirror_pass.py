@@ -1,0 +1,103 @@
+"""A second pass of the network over the left-right mirror of the cloud, joined to the first (numba).
+
+The orchard is the same scene mirrored (training flips y with probability 1/2), but the network is
+not exactly mirror-symmetric: its two answers for one object differ by the regression noise of
+two views. Run on the cloud with y -> -y, its candidates mirrored back (y -> -y, heading ->
+-heading) join the first pass's before NMS, so box fusion averages both views' boxes, and each
+kept box's score becomes the mean over the two passes of the best score that pass gave the
+object: an object only one pass finds keeps half its score, one both find keeps about its own.
+
+It costs a second pillarize, PFN, scatter, backbone and decode: the frame takes about 1.7 times
+as long (README, Results). Off unless `post.mirror_pass` or `--mirror-pass` asks for it.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+import numpy as np
+from numba import njit
+
+from .errors import AgoppError
+from .iou import _SIGN_X, _SIGN_Y, _is_apart, _pair_iou, _pairwise_setup
+from .nms import check_candidates
+
+if TYPE_CHECKING:
+    from .decode import Candidates
+
+N_PASSES = 2
+
+
+def mirror_points_y(points: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """(N, F) points -> out[:N], the same points with y negated (out: (>= N, F) float32 buffer)."""
+    n = len(points)
+    if out.shape[0] < n or out.shape[1:] != points.shape[1:]:
+        raise AgoppError(f"mirror buffer {out.shape} cannot hold points {points.shape}")
+    m = out[:n]
+    m[:] = points
+    m[:, 1] *= -1.0
+    return m
+
+
+def unmirror_boxes(boxes: np.ndarray) -> np.ndarray:
+    """Boxes found in the mirrored cloud -> the same boxes in the real one, in place: y -> -y and
+    heading -> -heading, wrapped to [-pi, pi) as decode gives them."""
+    boxes[:, 1] = -boxes[:, 1]
+    h = -boxes[:, 6].astype(np.float64)
+    boxes[:, 6] = (h + math.pi) % (2 * math.pi) - math.pi
+    return boxes
+
+
+def join_passes(first: "Candidates", mirrored: "Candidates") -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The first pass's candidates, then the mirrored pass's mirrored back -> (boxes (K, 7) float32,
+    scores (K,), labels (K,), pass_index (K,) int64: 0 first, 1 mirrored). On equal scores NMS keeps
+    the lower index, so the first pass's box."""
+    back = unmirror_boxes(np.array(mirrored.boxes, np.float32, copy=True))
+    boxes = np.concatenate([np.asarray(first.boxes, np.float32), back])
+    scores = np.concatenate([first.scores, mirrored.scores])
+    labels = np.concatenate([first.labels, mirrored.labels])
+    pass_index = np.concatenate([np.zeros(len(first.boxes), np.int64), np.ones(len(back), np.int64)])
+    return boxes, scores, labels, pass_index
+
+
+@njit(cache=True)
+def _mean_pass_scores_kernel(boxes, scores, labels, pass_index, keep, iou_threshold, n_passes, sign_x, sign_y,
+                             out):
+    off, radius, buf_in, buf_out = _pairwise_setup(boxes, sign_x, sign_y)
+    best = np.empty(n_passes)
+    for r in range(keep.shape[0]):
+        k = keep[r]
+        best[:] = 0.0
+        for j in range(boxes.shape[0]):
+            if labels[j] != labels[k]:
+                continue
+            if j != k:
+                if _is_apart(boxes, k, radius, boxes, j, radius):
+                    continue
+                if not _pair_iou(boxes, k, off, boxes, j, off, False, buf_in, buf_out) > iou_threshold:
+                    continue
+            p = pass_index[j]
+            if scores[j] > best[p]:
+                best[p] = scores[j]
+        out[r] = best.sum() / n_passes
+
+
+def mean_pass_scores(boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray, pass_index: np.ndarray,
+                     keep: np.ndarray, iou_threshold: float, n_passes: int = N_PASSES) -> np.ndarray:
+    """For each kept box k: the mean over the passes of the best score among the candidates of k's
+    class whose BEV IoU with k is strictly above iou_threshold (k included), 0 for a pass with none.
+    boxes (K, 7), scores (K,), labels (K,), pass_index (K,) in [0, n_passes), keep (D,) -> (D,) float32."""
+    b = check_candidates(boxes, scores, labels)
+    passes = np.asarray(pass_index)
+    if passes.shape != (len(b),) or passes.dtype.kind not in "iu":
+        raise AgoppError(f"pass_index must be an integer array of shape ({len(b)},), got {passes.dtype} {passes.shape}")
+    if len(passes) and (passes.min() < 0 or passes.max() >= n_passes):
+        raise AgoppError(f"pass_index must lie in [0, {n_passes}), got {passes.min()}..{passes.max()}")
+    k = np.asarray(keep, np.int64)
+    if len(k) and (k.min() < 0 or k.max() >= len(b)):
+        raise AgoppError(f"keep indexes {len(b)} candidates, got {k.min()}..{k.max()}")
+    out = np.empty(len(k), np.float64)
+    _mean_pass_scores_kernel(b, scores.astype(np.float64), labels.astype(np.int64), passes.astype(np.int64), k,
+                             float(iou_threshold), int(n_passes), _SIGN_X, _SIGN_Y, out)
+    return out.astype(np.float32)
