@@ -437,7 +437,11 @@ def main(argv: list[str] | None = None) -> int:
         if ckpt is not None and ckpt["epoch"] >= tcfg.epochs:
             print(f"{args.out / 'model.pth'} already completed {ckpt['epoch']} of {tcfg.epochs} epochs", file=sys.stderr)
             return 0
-        args.out.mkdir(parents=True, exist_ok=True)
+        try:
+            args.out.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            # e.g. a dangling symlink, or a file where the run folder should be
+            raise AgoppError(f"{args.out}: cannot create the run folder: {e.strerror}") from None
         run_training(args.data, args.out, cfg, tcfg, resume_from=ckpt, init_from=init_weights, device=args.device,
                      progress=not args.no_progress)
     except KeyboardInterrupt:
