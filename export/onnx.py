@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from agopp.runtime.atomic_files import atomic_path, write_text_atomic
-from agopp.runtime.config import ModelConfig
+from agopp.runtime.config import ModelConfig, with_overrides
 from agopp.runtime.errors import AgoppError
 from agopp.runtime.sessions import (
     BACKBONE_INPUTS,
@@ -125,6 +125,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="quantize the pillar net too (default: int8 backbone_head, fp32 pillar net, which is faster)")
     p.add_argument("--quantize-head", action="store_true",
                    help="quantize the head's output convolutions too (default: they stay fp32, which is more accurate)")
+    p.add_argument("--set", action="append", default=[], metavar="post.FIELD=VALUE",
+                   help="change a post-processing default in the exported model's config, e.g. post.mirror_pass=true "
+                        "(repeatable; only post.*: the other sections must match the weights)")
     return p
 
 
@@ -136,6 +139,11 @@ def main(argv: list[str] | None = None) -> int:
         from agopp.trainer.predict import load_model
 
         model, cfg = load_model(args.checkpoint)
+        not_post = [a for a in args.set if not a.startswith("post.")]
+        if not_post:
+            raise AgoppError(f"--set {not_post[0]!r}: only post.* fields can change at export "
+                             "(the other sections must match the weights)")
+        cfg = with_overrides(cfg, args.set)
         out = Path(args.out)
         export_fp32(model, cfg, out)
         diffs = parity(model, cfg, out, "fp32")

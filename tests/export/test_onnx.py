@@ -150,6 +150,15 @@ def test_export_cli_round_trip(tmp_path, tiny_config, capsys):
     assert "fp32 parity" in capsys.readouterr().out
     loaded, cfg = load_model(tmp_path / "model.pth")
     assert cfg == tiny_config
+    # --set changes post-processing defaults in the exported config only
+    assert export_main([str(tmp_path / "model.pth"), "--out", str(tmp_path / "mirror"), "--set", "post.mirror_pass=true",
+                        "--set", "post.score_threshold=0.25"]) == 0
+    exported = ModelSessions.open(tmp_path / "mirror").config
+    assert exported == with_overrides(tiny_config, ["post.mirror_pass=true", "post.score_threshold=0.25"])
+    assert Detector(tmp_path / "mirror").mirror_pass and not Detector(tmp_path / "out").mirror_pass
+    capsys.readouterr()
+    assert export_main([str(tmp_path / "model.pth"), "--out", str(tmp_path / "o4"), "--set", "grid.pillar_size_m=0.1"]) == 2
+    assert "only post.* fields can change at export" in capsys.readouterr().err and not (tmp_path / "o4").exists()
     assert export_main([str(tmp_path / "missing.pth"), "--out", str(tmp_path / "o2")]) == 2
     assert "checkpoint does not exist" in capsys.readouterr().err
     (tmp_path / "bad.pth").write_bytes(b"not a checkpoint")
