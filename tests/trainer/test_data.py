@@ -110,6 +110,21 @@ def test_sample_is_pillarize_and_assign_of_the_frame(root, cfg):
     np.testing.assert_array_equal(s.targets.residuals, t.residuals)
 
 
+def test_mirrored_dataset_is_the_frame_with_y_negated_unaugmented(root, cfg):
+    ds = FrameDataset(root, "train", cfg, augment=AugmentConfig(), seed=3)
+    m = ds.mirrored()
+    assert m.mirror_y and m.augment is None and not ds.mirror_y and ds.augment is not None
+    f = load_frame(root, "000001", cfg)
+    flipped = f.points * np.float32([1, -1, 1, 1])
+    pil = pillarize(flipped, cfg.grid, PillarBuffers.allocate(cfg.grid, 10), True)
+    s = m[1]
+    np.testing.assert_array_equal(s.features, pil.features)
+    np.testing.assert_array_equal(s.cells, pil.cells)
+    np.testing.assert_allclose(s.gt_boxes[:, 1], -f.gt_boxes[:, 1])
+    np.testing.assert_allclose(np.sin(s.gt_boxes[:, 6]), -np.sin(f.gt_boxes[:, 6]), atol=1e-6)
+    np.testing.assert_array_equal(s.gt_boxes[:, [0, 2, 3, 4, 5]], f.gt_boxes[:, [0, 2, 3, 4, 5]])
+
+
 def test_collate_concatenates_with_a_batch_index(root, cfg):
     ds = FrameDataset(root, "train", cfg)
     samples = [ds[0], ds[2]]
