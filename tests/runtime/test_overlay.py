@@ -153,11 +153,18 @@ def test_cli_rerun_recording_holds_points_and_boxes_per_frame(tmp_path, monkeypa
     assert cli.main(["--replay", str(depth_folder(tmp_path, n=3)), "--quiet", "--rerun", str(rrd)]) == 0, \
         capsys.readouterr().err
     assert [p.name for p in tmp_path.iterdir() if p.suffix == ".rrd"] == ["run.rrd"]
-    chunks = {c.entity_path: c for c in rerun.chunk.RrdReader(rrd).stream()}
-    assert chunks["/vehicle/points"].num_rows == 3 and chunks["/camera/depth"].num_rows == 3
-    batch = chunks["/vehicle/boxes"].to_record_batch()
-    boxes = {name: batch.column(name).to_pylist() for name in ("frame", "Boxes3D:centers", "Boxes3D:half_sizes",
-                                                                "Boxes3D:labels", "Boxes3D:quaternions")}
+    # rerun's batcher may flush one entity's rows as several chunks (it flushes on time too, so a
+    # loaded machine splits them): gather every chunk of an entity
+    chunks: dict = {}
+    for c in rerun.chunk.RrdReader(rrd).stream():
+        chunks.setdefault(c.entity_path, []).append(c)
+    assert sum(c.num_rows for c in chunks["/vehicle/points"]) == 3
+    assert sum(c.num_rows for c in chunks["/camera/depth"]) == 3
+    batches = [c.to_record_batch() for c in chunks["/vehicle/boxes"]]
+    boxes = {name: [v for b in batches for v in b.column(name).to_pylist()]
+             for name in ("frame", "Boxes3D:centers", "Boxes3D:half_sizes", "Boxes3D:labels", "Boxes3D:quaternions")}
+    order = np.argsort(boxes["frame"], kind="stable")
+    boxes = {name: [values[i] for i in order] for name, values in boxes.items()}
     assert boxes["frame"] == [0, 1, 2]
     np.testing.assert_allclose(np.array(boxes["Boxes3D:centers"][0]), BOXES[:, :3], atol=1e-6)
     np.testing.assert_allclose(np.array(boxes["Boxes3D:half_sizes"][0]), BOXES[:, 3:6] / 2, atol=1e-6)
