@@ -37,6 +37,19 @@ def _fold(d, period):
 
 
 @njit(cache=True)
+def _is_member(boxes, labels, k, j, iou_threshold, off, radius, buf_in, buf_out):
+    """Candidate j is a member of kept box k's cluster: k itself, or of k's class with BEV IoU
+    strictly above iou_threshold (off, radius, buffers from _pairwise_setup)."""
+    if labels[j] != labels[k]:
+        return False
+    if j == k:
+        return True
+    if _is_apart(boxes, k, radius, boxes, j, radius):
+        return False
+    return _pair_iou(boxes, k, off, boxes, j, off, False, buf_in, buf_out) > iou_threshold
+
+
+@njit(cache=True)
 def _fuse_kernel(boxes, scores, labels, keep, iou_threshold, sign_x, sign_y, out):
     """boxes (K, 7) float64, scores (K,) float64, labels (K,) int64, keep (D,) int64 ->
     out (D, 7) float64, the fused box of each kept one."""
@@ -48,13 +61,8 @@ def _fuse_kernel(boxes, scores, labels, keep, iou_threshold, sign_x, sign_y, out
         acc[:] = 0.0
         w_sum = 0.0
         for j in range(boxes.shape[0]):
-            if labels[j] != labels[k]:
+            if not _is_member(boxes, labels, k, j, iou_threshold, off, radius, buf_in, buf_out):
                 continue
-            if j != k:
-                if _is_apart(boxes, k, radius, boxes, j, radius):
-                    continue
-                if not _pair_iou(boxes, k, off, boxes, j, off, False, buf_in, buf_out) > iou_threshold:
-                    continue
             w = scores[j]
             d = _fold(boxes[j, 6] - ref, math.pi)
             sx, sy = boxes[j, 3], boxes[j, 4]

@@ -20,7 +20,8 @@ import numpy as np
 from numba import njit
 
 from .errors import AgoppError
-from .iou import _SIGN_X, _SIGN_Y, _is_apart, _pair_iou, _pairwise_setup
+from .box_fusion import _is_member
+from .iou import _SIGN_X, _SIGN_Y, _pairwise_setup
 from .nms import check_candidates
 
 if TYPE_CHECKING:
@@ -70,13 +71,8 @@ def _mean_pass_scores_kernel(boxes, scores, labels, pass_index, keep, iou_thresh
         k = keep[r]
         best[:] = 0.0
         for j in range(boxes.shape[0]):
-            if labels[j] != labels[k]:
+            if not _is_member(boxes, labels, k, j, iou_threshold, off, radius, buf_in, buf_out):
                 continue
-            if j != k:
-                if _is_apart(boxes, k, radius, boxes, j, radius):
-                    continue
-                if not _pair_iou(boxes, k, off, boxes, j, off, False, buf_in, buf_out) > iou_threshold:
-                    continue
             p = pass_index[j]
             if scores[j] > best[p]:
                 best[p] = scores[j]
