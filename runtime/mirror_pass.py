@@ -7,8 +7,8 @@ two views. Run on the cloud with y -> -y, its candidates mirrored back (y -> -y,
 kept box's score becomes the mean over the two passes of the best score that pass gave the
 object: an object only one pass finds keeps half its score, one both find keeps about its own.
 
-It costs a second pillarize, PFN, scatter, backbone and decode: the frame takes about 1.7 times
-as long (README, Results). Off unless `post.mirror_pass` or `--mirror-pass` asks for it.
+It costs a second pillarize, PFN, scatter, backbone and decode: the frame takes about twice as
+long (README, Results). Off unless `post.mirror_pass` or `--mirror-pass` asks for it.
 """
 
 from __future__ import annotations
