@@ -86,6 +86,19 @@ def _fuse_kernel(boxes, scores, labels, keep, iou_threshold, sign_x, sign_y, out
                 out[r, c] = boxes[k, c]
 
 
+def check_clusters(keep: np.ndarray, n_candidates: int, iou_threshold: float) -> None:
+    """Check what defines the kept boxes' clusters (box fusion's and the mirror pass's scores): keep a
+    1-D integer index array into the candidates, iou_threshold a number in [0, 1)."""
+    if not isinstance(keep, np.ndarray) or keep.ndim != 1 or keep.dtype.kind not in "iu":
+        raise AgoppError(f"keep must be a 1-D integer index array, got "
+                         f"{getattr(keep, 'dtype', type(keep).__name__)} {getattr(keep, 'shape', '')}")
+    if len(keep) and (keep.min() < 0 or keep.max() >= n_candidates):
+        raise AgoppError(f"keep indexes {int(keep.min())}..{int(keep.max())}, outside the {n_candidates} candidates")
+    if isinstance(iou_threshold, bool) or not isinstance(iou_threshold, (int, float, np.floating)) \
+            or not 0.0 <= iou_threshold < 1.0:
+        raise AgoppError(f"iou_threshold must be a number in [0, 1), got {iou_threshold!r}")
+
+
 def fuse_suppressed(boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray, keep: np.ndarray,
                     iou_threshold: float) -> np.ndarray:
     """The kept boxes, each fused with the candidates of its class over `iou_threshold` BEV IoU.
@@ -95,17 +108,9 @@ def fuse_suppressed(boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray, k
     unchanged (they are the kept boxes': cand.scores[keep], cand.labels[keep]).
     """
     b = check_candidates(boxes, scores, labels)
-    K = len(b)
     if (scores < 0).any():  # they are weights
         raise AgoppError(f"scores row {int(np.argmax(scores < 0))} is not a finite score >= 0")
-    if not isinstance(keep, np.ndarray) or keep.ndim != 1 or keep.dtype.kind not in "iu":
-        raise AgoppError(f"keep must be a 1-D integer index array, got "
-                         f"{getattr(keep, 'dtype', type(keep).__name__)} {getattr(keep, 'shape', '')}")
-    if len(keep) and (keep.min() < 0 or keep.max() >= K):
-        raise AgoppError(f"keep indexes {int(keep.min())}..{int(keep.max())}, outside the {K} candidates")
-    if isinstance(iou_threshold, bool) or not isinstance(iou_threshold, (int, float, np.floating)) \
-            or not 0.0 <= iou_threshold < 1.0:
-        raise AgoppError(f"iou_threshold must be a number in [0, 1), got {iou_threshold!r}")
+    check_clusters(keep, len(b), iou_threshold)
     out = np.empty((len(keep), 7))
     if len(keep):
         _fuse_kernel(b, scores.astype(np.float64), labels.astype(np.int64), keep.astype(np.int64),

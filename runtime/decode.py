@@ -171,7 +171,16 @@ def postprocess(head_maps: HeadMaps, anchors: np.ndarray, post: PostprocessConfi
         boxes, scores, labels, pass_index = join_passes(cand, cand_m)
     keep = rotated_nms(boxes, scores, labels, post.nms_iou, len(boxes), post.max_detections)
     fuse = post.box_fusion if box_fusion is None else box_fusion
-    kept = fuse_suppressed(boxes, scores, labels, keep, post.box_fusion_iou) if fuse else boxes[keep]
-    kept_scores = scores[keep] if pass_index is None else \
-        mean_pass_scores(boxes, scores, labels, pass_index, keep, post.box_fusion_iou)
+    kept, kept_scores = kept_boxes_and_scores(boxes, scores, labels, pass_index, keep, post.box_fusion_iou, fuse)
     return Detections(kept, labels[keep], kept_scores, frame_id)
+
+
+def kept_boxes_and_scores(boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray, pass_index: np.ndarray | None,
+                          keep: np.ndarray, fusion_iou: float, fuse: bool) -> tuple[np.ndarray, np.ndarray]:
+    """What follows NMS, for postprocess and the Detector alike: the kept boxes (fused with the
+    candidates they suppressed when `fuse`) and their scores (the mean of the passes' best when
+    two passes were joined, pass_index not None; NMS's otherwise)."""
+    kept = fuse_suppressed(boxes, scores, labels, keep, fusion_iou) if fuse else boxes[keep]
+    kept_scores = scores[keep] if pass_index is None else \
+        mean_pass_scores(boxes, scores, labels, pass_index, keep, fusion_iou)
+    return kept, kept_scores

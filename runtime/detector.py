@@ -20,7 +20,7 @@ from .arrays import Detections, HeadMaps, Pillars
 from .backproject import CropRange, backproject_depth, backproject_within_capacity
 from .box_fusion import fuse_suppressed
 from .config import ModelConfig
-from .decode import Candidates, DecodeBuffers, decode
+from .decode import Candidates, DecodeBuffers, decode, kept_boxes_and_scores
 from .errors import AgoppError
 from .frames import DepthFrame
 from .geometry import Intrinsics, Mount
@@ -59,11 +59,12 @@ class Detector:
         self._pseudo_image = np.zeros((1, n.pfn_channels, ny, nx), np.float32)
         self._crop = CropRange.from_grid(g)
         self.anchors = anchor_grid(self.config)
-        self._decode = DecodeBuffers.allocate(int(np.prod(self.anchors.shape[:3])), self.config.post.max_candidates)
+        n_anchors = int(np.prod(self.anchors.shape[:3]))
+        self._decode = DecodeBuffers.allocate(n_anchors, self.config.post.max_candidates)
         # the mirrored pass's own points and candidates: the first pass's must survive it
         self._points_mirrored = np.empty_like(self._points) if self.mirror_pass else None
-        self._decode_mirrored = DecodeBuffers.allocate(int(np.prod(self.anchors.shape[:3])),
-                                                       self.config.post.max_candidates) if self.mirror_pass else None
+        self._decode_mirrored = DecodeBuffers.allocate(n_anchors, self.config.post.max_candidates) \
+            if self.mirror_pass else None
         self._ring_z = np.empty(g.max_points, np.float64)
         self._pothole_label = pothole_label(self.config.classes)
         self.timer = StageTimer()
@@ -120,10 +121,8 @@ class Detector:
         with t("nms"):
             keep = rotated_nms(boxes, scores, labels, post.nms_iou, len(boxes), post.max_detections)
         with t("box_fusion"):
-            kept = fuse_suppressed(boxes, scores, labels, keep, post.box_fusion_iou) if self.box_fusion \
-                else boxes[keep]
-            kept_scores = scores[keep] if pass_index is None else \
-                mean_pass_scores(boxes, scores, labels, pass_index, keep, post.box_fusion_iou)
+            kept, kept_scores = kept_boxes_and_scores(boxes, scores, labels, pass_index, keep, post.box_fusion_iou,
+                                                      self.box_fusion)
         # keep is an index array, so these are copies out of the decode buffers
         kept_labels = labels[keep]
         with t("pothole_heights"):

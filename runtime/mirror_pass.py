@@ -13,14 +13,14 @@ long (README, Results). Off unless `post.mirror_pass` or `--mirror-pass` asks fo
 
 from __future__ import annotations
 
-import math
 from typing import TYPE_CHECKING
 
 import numpy as np
 from numba import njit
 
+from .box_fusion import _is_member, check_clusters
 from .errors import AgoppError
-from .box_fusion import _is_member
+from .geometry import wrap_angle
 from .iou import _SIGN_X, _SIGN_Y, _pairwise_setup
 from .nms import check_candidates
 
@@ -45,8 +45,7 @@ def unmirror_boxes(boxes: np.ndarray) -> np.ndarray:
     """Boxes found in the mirrored cloud -> the same boxes in the real one, in place: y -> -y and
     heading -> -heading, wrapped to [-pi, pi) as decode gives them."""
     boxes[:, 1] = -boxes[:, 1]
-    h = -boxes[:, 6].astype(np.float64)
-    boxes[:, 6] = (h + math.pi) % (2 * math.pi) - math.pi
+    boxes[:, 6] = wrap_angle(-boxes[:, 6].astype(np.float64))
     return boxes
 
 
@@ -90,10 +89,8 @@ def mean_pass_scores(boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray, 
         raise AgoppError(f"pass_index must be an integer array of shape ({len(b)},), got {passes.dtype} {passes.shape}")
     if len(passes) and (passes.min() < 0 or passes.max() >= n_passes):
         raise AgoppError(f"pass_index must lie in [0, {n_passes}), got {passes.min()}..{passes.max()}")
-    k = np.asarray(keep, np.int64)
-    if len(k) and (k.min() < 0 or k.max() >= len(b)):
-        raise AgoppError(f"keep indexes {len(b)} candidates, got {k.min()}..{k.max()}")
-    out = np.empty(len(k), np.float64)
-    _mean_pass_scores_kernel(b, scores.astype(np.float64), labels.astype(np.int64), passes.astype(np.int64), k,
-                             float(iou_threshold), int(n_passes), _SIGN_X, _SIGN_Y, out)
+    check_clusters(keep, len(b), iou_threshold)
+    out = np.empty(len(keep), np.float64)
+    _mean_pass_scores_kernel(b, scores.astype(np.float64), labels.astype(np.int64), passes.astype(np.int64),
+                             keep.astype(np.int64), float(iou_threshold), int(n_passes), _SIGN_X, _SIGN_Y, out)
     return out.astype(np.float32)

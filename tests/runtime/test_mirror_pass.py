@@ -131,7 +131,7 @@ def test_mean_pass_scores_refuses_bad_input():
         mean_pass_scores(boxes, scores, labels, np.zeros(3, np.int64), np.zeros(1, np.int64), 0.5)
     with pytest.raises(AgoppError, match=r"pass_index must lie in \[0, 2\)"):
         mean_pass_scores(boxes, scores, labels, np.array([0, 2]), np.zeros(1, np.int64), 0.5)
-    with pytest.raises(AgoppError, match="keep indexes 2 candidates"):
+    with pytest.raises(AgoppError, match="keep indexes 2..2, outside the 2 candidates"):
         mean_pass_scores(boxes, scores, labels, np.array([0, 1]), np.array([2]), 0.5)
     with pytest.raises(AgoppError, match="scores must be a float array"):
         mean_pass_scores(boxes, scores[:1], labels, np.array([0, 1]), np.array([0]), 0.5)
