@@ -11,6 +11,7 @@ from pathlib import Path
 import torch
 
 from agopp.runtime.atomic_files import atomic_path, write_text_atomic
+from agopp.runtime.config import ModelConfig
 from agopp.runtime.errors import AgoppError
 
 
@@ -38,6 +39,18 @@ def load_checkpoint_file(path: Path) -> dict:
         return torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:
         raise AgoppError(f"{path}: not a loadable checkpoint ({str(e).splitlines()[0][:200]})") from None
+
+
+def read_model_checkpoint(path: str | Path) -> tuple[dict, ModelConfig]:
+    """A checkpoint that holds weights and their model config (a run's model.pth or best.pth, an
+    averaged one) -> (the checkpoint dict, its config)."""
+    path = Path(path)
+    if not path.is_file():
+        raise AgoppError(f"{path}: checkpoint does not exist")
+    ckpt = load_checkpoint_file(path)
+    if not isinstance(ckpt, dict) or "model" not in ckpt or "config" not in ckpt:
+        raise AgoppError(f"{path}: not an agopp checkpoint (it needs 'model' and 'config')")
+    return ckpt, ModelConfig.from_dict(ckpt["config"], f"{path} config")
 
 
 def read_checkpoint(path: Path) -> dict:

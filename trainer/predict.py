@@ -26,7 +26,7 @@ from agopp.runtime.decode import postprocess
 from agopp.runtime.errors import AgoppError
 from agopp.runtime.pothole_heights import pothole_heights_from_points, pothole_label
 
-from .checkpoint import load_checkpoint_file
+from .checkpoint import read_model_checkpoint
 from .data import FrameDataset, collate
 from .evaluate import EvalResult, FrameBoxes, load_gt_frame, score_frames
 from .model import AgoPointPillars
@@ -40,12 +40,7 @@ def load_model(checkpoint: str | Path, device: str = "cpu") -> tuple[AgoPointPil
     path = Path(checkpoint)
     if device.startswith("cuda") and not torch.cuda.is_available():
         raise AgoppError(f"device {device}: no CUDA device is available to torch")
-    if not path.is_file():
-        raise AgoppError(f"{path}: checkpoint does not exist")
-    ckpt = load_checkpoint_file(path)
-    if not isinstance(ckpt, dict) or "model" not in ckpt or "config" not in ckpt:
-        raise AgoppError(f"{path}: not an agopp checkpoint (it needs 'model' and 'config')")
-    cfg = ModelConfig.from_dict(ckpt["config"], f"{path} config")
+    ckpt, cfg = read_model_checkpoint(path)
     model = AgoPointPillars(cfg)
     try:
         model.load_state_dict(ckpt["model"], strict=True)

@@ -1,0 +1,110 @@
+"""agopp-average: one model from the mean of several checkpoints' weights (a "model soup").
+
+Checkpoints of one lineage (a run and the warm starts that grew from it) lie in one basin of the
+loss, and the mean of their weights tends to score better than any one of them (Wortsman et al.,
+"Model soups", 2022; Izmailov et al.'s SWA averages along one run the same way). The shipped model
+is such a mean (README, Results). The inputs must share the model config: grid, anchors, classes
+and network (the post-processing section may differ; the first checkpoint's is kept). Every
+floating-point tensor, BatchNorm running statistics included, is the plain mean over the inputs,
+computed in float64; the integer BatchNorm step counters are the first input's. Recomputing the
+running statistics from training frames instead (SWA's last step) scored lower on val here.
+
+    agopp-average runs/more/best.pth runs/big/best.pth --out runs/soup/model.pth
+
+The output loads wherever a checkpoint does (agopp-eval --model, agopp-export, agopp-train
+--init-from); it holds no optimizer state, so it cannot be --resume'd.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Sequence
+
+import torch
+
+from agopp.runtime.config import ModelConfig
+from agopp.runtime.errors import AgoppError
+
+from .checkpoint import read_model_checkpoint, save_checkpoint
+
+
+def average_state_dicts(state_dicts: Sequence[dict], names: Sequence[str] | None = None) -> dict:
+    """The element-wise mean of floating-point tensors of the same keys and shapes; other tensors
+    (integer step counters) are the first's. names: how errors call each state dict."""
+    if len(state_dicts) < 2:
+        raise AgoppError(f"averaging needs at least two sets of weights, got {len(state_dicts)}")
+    names = list(names) if names is not None else [f"weights {i + 1}" for i in range(len(state_dicts))]
+    first = state_dicts[0]
+    for name, sd in zip(names[1:], state_dicts[1:]):
+        if sd.keys() != first.keys():
+            extra = sorted(set(sd) ^ set(first))[:3]
+            raise AgoppError(f"{name}: its weights have other tensors than {names[0]}'s (e.g. {extra})")
+        for key, value in first.items():
+            if sd[key].shape != value.shape or sd[key].dtype != value.dtype:
+                raise AgoppError(f"{name}: {key} is {sd[key].dtype} {tuple(sd[key].shape)}, "
+                                 f"{names[0]} has {value.dtype} {tuple(value.shape)}")
+    out = {}
+    for key, value in first.items():
+        if value.is_floating_point():
+            total = torch.zeros(value.shape, dtype=torch.float64)
+            for sd in state_dicts:
+                total += sd[key].to(torch.float64)
+            out[key] = (total / len(state_dicts)).to(value.dtype)
+        else:
+            out[key] = value.clone()
+    return out
+
+
+def _model_part(cfg: ModelConfig) -> dict:
+    d = cfg.to_dict()
+    d.pop("post")
+    return d
+
+
+def average_checkpoints(paths: Sequence[str | Path]) -> dict:
+    """Checkpoint files (loaded weights_only) -> a checkpoint dict of their mean weights, with the
+    first one's config and "averaged_from": [{"path", "epoch"}] naming the inputs."""
+    paths = [Path(p) for p in paths]
+    ckpts, cfgs = [], []
+    for path in paths:
+        ckpt, cfg = read_model_checkpoint(path)
+        ckpts.append(ckpt)
+        cfgs.append(cfg)
+    for path, cfg in zip(paths[1:], cfgs[1:]):
+        a, b = _model_part(cfgs[0]), _model_part(cfg)
+        if a != b:
+            section = next(k for k in a if a[k] != b[k])
+            raise AgoppError(f"{path}: its model config differs from {paths[0]}'s in {section!r}; only checkpoints "
+                             f"of one model can be averaged")
+    weights = average_state_dicts([c["model"] for c in ckpts], [str(p) for p in paths])
+    return {"model": weights, "config": cfgs[0].to_dict(),
+            "averaged_from": [{"path": str(p), "epoch": int(c.get("epoch", 0))} for p, c in zip(paths, ckpts)]}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="agopp-average", description=__doc__.split("\n\n")[0])
+    p.add_argument("checkpoints", nargs="+", type=Path, help="two or more checkpoints of one model config")
+    p.add_argument("--out", type=Path, required=True, help="the averaged checkpoint to write (atomically)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        if len(args.checkpoints) < 2:
+            raise AgoppError(f"averaging needs at least two checkpoints, got {len(args.checkpoints)}")
+        ckpt = average_checkpoints(args.checkpoints)
+        if args.out.parent and not args.out.parent.is_dir():
+            raise AgoppError(f"{args.out.parent}: folder does not exist")
+        save_checkpoint(args.out, ckpt)
+    except AgoppError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    print(f"{args.out}: the mean of {len(args.checkpoints)} checkpoints' weights", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
