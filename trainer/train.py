@@ -2,7 +2,7 @@
 
     agopp-train --data ROOT --out RUN [--variant ago] [--config FILE] [--set k=v ...]
                 [--epochs N] [--batch-size B] [--lr LR] [--workers W] [--resume]
-                [--eval-every E] [--max-frames N] [--device cpu|cuda] [--init-from PTH]
+                [--eval-every E] [--max-frames N] [--device cpu|cuda] [--init-from PTH] [--keep-epochs]
     torchrun --nproc_per_node 2 -m agopp.trainer.train --data ROOT --out RUN ...
 
 AdamW (Adam with decoupled weight decay, as OpenPCDet's adam_onecycle; lr 3e-4, weight
@@ -14,7 +14,8 @@ RUN/model.pth is written atomically:
      "history": per-epoch log rows, "best_mAP": float or None}
 
 and RUN/best.pth when the val split's mAP (3D AP@0.5, the scorer's in-memory API) is the
-best so far; RUN/log.csv and RUN/loss.png follow the history. Data order and augmentation
+best so far; with --keep-epochs also RUN/epoch_NNN.pth (weights and config only: what
+agopp-average takes to average a run's last epochs). RUN/log.csv and RUN/loss.png follow the history. Data order and augmentation
 are functions of (seed, epoch, index), so --resume continues exactly where the last
 completed epoch ended. Ctrl-C leaves the last completed epoch's files as they were.
 Multi-process training runs under torchrun: DistributedDataParallel (gloo on CPU, nccl on
@@ -51,7 +52,7 @@ from agopp.runtime.errors import AgoppError, ConfigMismatch, DataError
 from agopp.runtime.kitti_io import read_imageset
 
 from .augment import AugmentConfig
-from .checkpoint import checkpoint_dict, load_checkpoint_file, read_checkpoint, save_checkpoint, write_log
+from .checkpoint import checkpoint_dict, read_checkpoint, read_model_checkpoint, save_checkpoint, write_log
 from .data import FrameDataset, build_gt_database, collate
 from .evaluate import score_frames
 from .losses import detection_losses
@@ -135,10 +136,7 @@ def read_init_weights(path: Path, cfg_from_args: Callable[[ModelConfig], ModelCo
     checkpoint's model config with the command line's changes (--config, --set, --variant),
     which may change anything but the shapes of the weights (a fine-tune may, say, switch off
     the intensity input; it may not widen a layer)."""
-    ckpt = load_checkpoint_file(path)
-    if not isinstance(ckpt, dict) or "model" not in ckpt or "config" not in ckpt:
-        raise AgoppError(f"{path}: not an agopp checkpoint (needs 'model' and 'config')")
-    saved_cfg = ModelConfig.from_dict(ckpt["config"], f"{path} config")
+    ckpt, saved_cfg = read_model_checkpoint(path)
     cfg = cfg_from_args(saved_cfg)
     want = {k: tuple(v.shape) for k, v in AgoPointPillars(cfg).state_dict().items()}
     have = {k: tuple(v.shape) for k, v in ckpt["model"].items()}
@@ -206,13 +204,14 @@ def _split_exists(root: Path, split: str) -> bool:
 
 def run_training(data_root: str | Path, run_dir: str | Path, cfg: ModelConfig, tcfg: TrainConfig, *,
                  resume_from: dict | None = None, init_from: InitWeights | None = None, device: str = "cpu",
-                 progress: bool = True, on_step: StepCallback | None = None) -> AgoPointPillars:
+                 progress: bool = True, on_step: StepCallback | None = None, keep_epochs: bool = False) -> AgoPointPillars:
     """Train cfg's model on data_root's train split into run_dir; returns the (unwrapped) model.
 
     resume_from: a checkpoint dict (read_checkpoint) whose config and train config equal
     cfg and tcfg; training continues after its last completed epoch.
     init_from: weights of an earlier run of the same model config to start from (a warm
     start: the optimizer, schedule and epoch count start afresh).
+    keep_epochs: also write each epoch's weights to RUN/epoch_NNN.pth (for agopp-average).
     """
     if resume_from is not None and init_from is not None:
         raise AgoppError("a run either resumes its own checkpoint or starts from another's weights, not both")
@@ -314,6 +313,9 @@ def run_training(data_root: str | Path, run_dir: str | Path, cfg: ModelConfig, t
             if started_from is not None:
                 ckpt["init_from"] = started_from
             save_checkpoint(run_dir / "model.pth", ckpt)
+            if keep_epochs:
+                save_checkpoint(run_dir / f"epoch_{state.epoch:03d}.pth",
+                                {"model": ckpt["model"], "config": ckpt["config"], "epoch": state.epoch})
             if is_best:
                 save_checkpoint(run_dir / "best.pth", ckpt)
             write_log(run_dir, state.history)
@@ -353,6 +355,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true", help="continue RUN/model.pth with its configs and state")
     p.add_argument("--init-from", type=Path, metavar="PTH",
                    help="start from another run's weights (same model config) with a fresh optimizer and schedule")
+    p.add_argument("--keep-epochs", action="store_true",
+                   help="also keep each epoch's weights as RUN/epoch_NNN.pth (to average them with agopp-average)")
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     return p
@@ -443,7 +447,7 @@ def main(argv: list[str] | None = None) -> int:
             # e.g. a dangling symlink, or a file where the run folder should be
             raise AgoppError(f"{args.out}: cannot create the run folder: {e.strerror}") from None
         run_training(args.data, args.out, cfg, tcfg, resume_from=ckpt, init_from=init_weights, device=args.device,
-                     progress=not args.no_progress)
+                     progress=not args.no_progress, keep_epochs=args.keep_epochs)
     except KeyboardInterrupt:
         print(f"\ninterrupted: {args.out / 'model.pth'} holds the last completed epoch; --resume continues it",
               file=sys.stderr)

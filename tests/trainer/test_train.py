@@ -116,6 +116,40 @@ def test_cli_refusals(tiny_dataset, tmp_path, capsys):
     assert "trained with lr=0.0003" in capsys.readouterr().err
 
 
+def test_keep_epochs_writes_each_epochs_weights_for_averaging(tiny_dataset, tmp_path, capsys):
+    from agopp.trainer.weight_average import main as average_main
+
+    cfg = tiny_model_config()
+    args = ["--data", str(tiny_dataset), "--no-progress", "--workers", "0", "--batch-size", "2", "--no-augment",
+            "--epochs", "2", "--eval-every", "5", "--seed", "3", "--set", "grid.pixel_stride=1",
+            "--set", "network.pfn_channels=16", "--set", "network.layer_nums=[1,1,1]",
+            "--set", "network.layer_channels=[16,32,64]", "--set", "network.up_channels=[16,16,16]",
+            "--set", "grid.x_range_m=[0.0,4.48]", "--set", "grid.y_range_m=[-2.24,2.24]"]
+    assert main(args + ["--out", str(tmp_path / "kept"), "--keep-epochs"]) == 0
+    kept = {n: torch.load(tmp_path / "kept" / f"epoch_00{n}.pth", weights_only=True) for n in (1, 2)}
+    assert all(set(k) == {"model", "config", "epoch"} and k["epoch"] == n for n, k in kept.items())
+    assert ModelConfig.from_dict(kept[1]["config"]) == cfg
+    # the same run without the flag: its model.pth after epoch 1 (read as epoch 2 begins) and after epoch 2
+    tcfg = TrainConfig.from_dict(read_checkpoint(tmp_path / "kept" / "model.pth")["train"])
+    after_first = {}
+
+    def grab(epoch, step, parts):
+        if epoch == 1 and step == 0:
+            after_first.update(read_checkpoint(tmp_path / "plain" / "model.pth")["model"])
+
+    run_training(tiny_dataset, tmp_path / "plain", cfg, tcfg, progress=False, on_step=grab)
+    assert state_equal(kept[1]["model"], after_first)
+    assert state_equal(kept[2]["model"], read_checkpoint(tmp_path / "plain" / "model.pth")["model"])
+    assert not state_equal(kept[1]["model"], kept[2]["model"])
+    assert not list((tmp_path / "plain").glob("epoch_*.pth"))
+    assert average_main([str(tmp_path / "kept" / "epoch_001.pth"), str(tmp_path / "kept" / "epoch_002.pth"),
+                         "--out", str(tmp_path / "swa.pth")]) == 0
+    swa = torch.load(tmp_path / "swa.pth", weights_only=True)["model"]
+    k = "backbone_head.conv_cls.weight"
+    assert torch.equal(swa[k], ((kept[1]["model"][k].double() + kept[2]["model"][k].double()) / 2).float())
+    capsys.readouterr()
+
+
 def test_init_from_starts_with_the_source_weights_and_a_fresh_schedule(tiny_dataset, tmp_path, capsys):
     cfg = tiny_model_config()
     run_training(tiny_dataset, tmp_path / "src", cfg, tiny_train_config(epochs=2, augment=None), progress=False)
@@ -152,7 +186,7 @@ def test_init_from_starts_with_the_source_weights_and_a_fresh_schedule(tiny_data
     assert main(args + ["--out", str(tmp_path / "warm"), "--resume"]) == 2
     assert "pass one of them" in capsys.readouterr().err
     assert main(args[:-1] + [str(tmp_path / "none.pth"), "--out", str(tmp_path / "y")]) == 2
-    assert "none.pth: not a loadable checkpoint" in capsys.readouterr().err
+    assert "none.pth: checkpoint does not exist" in capsys.readouterr().err
     assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
 
 
