@@ -15,9 +15,9 @@ RUN/model.pth is written atomically:
 
 and RUN/best.pth when the val split's mAP (3D AP@0.5, the scorer's in-memory API) is the
 best so far; with --keep-epochs also RUN/epoch_NNN.pth (weights and config only: what
-agopp-average takes to average a run's last epochs). RUN/log.csv and RUN/loss.png follow the history. Data order and augmentation
-are functions of (seed, epoch, index), so --resume continues exactly where the last
-completed epoch ended. Ctrl-C leaves the last completed epoch's files as they were.
+agopp-average takes to average a run's last epochs). RUN/log.csv and RUN/loss.png follow the
+history. Data order and augmentation are functions of (seed, epoch, index), so --resume
+continues exactly where the last completed epoch ended. Ctrl-C leaves the last completed epoch's files as they were.
 Multi-process training runs under torchrun: DistributedDataParallel (gloo on CPU, nccl on
 CUDA) and a DistributedSampler; rank 0 evaluates and writes.
 """
@@ -204,7 +204,8 @@ def _split_exists(root: Path, split: str) -> bool:
 
 def run_training(data_root: str | Path, run_dir: str | Path, cfg: ModelConfig, tcfg: TrainConfig, *,
                  resume_from: dict | None = None, init_from: InitWeights | None = None, device: str = "cpu",
-                 progress: bool = True, on_step: StepCallback | None = None, keep_epochs: bool = False) -> AgoPointPillars:
+                 progress: bool = True, on_step: StepCallback | None = None,
+                 keep_epochs: bool = False) -> AgoPointPillars:
     """Train cfg's model on data_root's train split into run_dir; returns the (unwrapped) model.
 
     resume_from: a checkpoint dict (read_checkpoint) whose config and train config equal

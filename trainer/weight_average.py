@@ -9,7 +9,7 @@ floating-point tensor, BatchNorm running statistics included, is the plain mean 
 computed in float64; the integer BatchNorm step counters are the first input's. Recomputing the
 running statistics from training frames instead (SWA's last step) scored lower on val here.
 
-    agopp-average runs/more/best.pth runs/big/best.pth --out runs/soup/model.pth
+    agopp-average runs/big2/epoch_004.pth runs/big2/epoch_005.pth runs/big2/epoch_006.pth --out runs/big2/mean_4_6.pth
 
 The output loads wherever a checkpoint does (agopp-eval --model, agopp-export, agopp-train
 --init-from); it holds no optimizer state, so it cannot be --resume'd.
@@ -96,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
         if len(args.checkpoints) < 2:
             raise AgoppError(f"averaging needs at least two checkpoints, got {len(args.checkpoints)}")
         ckpt = average_checkpoints(args.checkpoints)
-        if args.out.parent and not args.out.parent.is_dir():
+        if not args.out.parent.is_dir():
             raise AgoppError(f"{args.out.parent}: folder does not exist")
         save_checkpoint(args.out, ckpt)
     except AgoppError as e:
