@@ -18,14 +18,15 @@ The output loads wherever a checkpoint does (agopp-eval --model, agopp-export, a
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
 from typing import Sequence
 
 import torch
 
-from agopp.runtime.config import ModelConfig
-from agopp.runtime.errors import AgoppError
+from agopp.runtime.config import require_same_config
+from agopp.runtime.errors import AgoppError, ConfigMismatch
 
 from .checkpoint import read_model_checkpoint, save_checkpoint
 
@@ -57,27 +58,22 @@ def average_state_dicts(state_dicts: Sequence[dict], names: Sequence[str] | None
     return out
 
 
-def _model_part(cfg: ModelConfig) -> dict:
-    d = cfg.to_dict()
-    d.pop("post")
-    return d
-
-
 def average_checkpoints(paths: Sequence[str | Path]) -> dict:
     """Checkpoint files (loaded weights_only) -> a checkpoint dict of their mean weights, with the
     first one's config and "averaged_from": [{"path", "epoch"}] naming the inputs."""
     paths = [Path(p) for p in paths]
+    if len(paths) < 2:
+        raise AgoppError(f"averaging needs at least two checkpoints, got {len(paths)}")
     ckpts, cfgs = [], []
     for path in paths:
         ckpt, cfg = read_model_checkpoint(path)
         ckpts.append(ckpt)
         cfgs.append(cfg)
     for path, cfg in zip(paths[1:], cfgs[1:]):
-        a, b = _model_part(cfgs[0]), _model_part(cfg)
-        if a != b:
-            section = next(k for k in a if a[k] != b[k])
-            raise AgoppError(f"{path}: its model config differs from {paths[0]}'s in {section!r}; only checkpoints "
-                             f"of one model can be averaged")
+        try:  # post-processing may differ: compare the rest
+            require_same_config(cfgs[0], dataclasses.replace(cfg, post=cfgs[0].post), str(paths[0]), str(path))
+        except ConfigMismatch as e:
+            raise AgoppError(f"{path}: only checkpoints of one model can be averaged ({e})") from None
     weights = average_state_dicts([c["model"] for c in ckpts], [str(p) for p in paths])
     return {"model": weights, "config": cfgs[0].to_dict(),
             "averaged_from": [{"path": str(p), "epoch": int(c.get("epoch", 0))} for p, c in zip(paths, ckpts)]}
@@ -93,12 +89,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        if len(args.checkpoints) < 2:
-            raise AgoppError(f"averaging needs at least two checkpoints, got {len(args.checkpoints)}")
-        ckpt = average_checkpoints(args.checkpoints)
-        if not args.out.parent.is_dir():
+        if not args.out.parent.is_dir():  # before reading and averaging every input
             raise AgoppError(f"{args.out.parent}: folder does not exist")
-        save_checkpoint(args.out, ckpt)
+        save_checkpoint(args.out, average_checkpoints(args.checkpoints))
     except AgoppError as e:
         print(f"error: {e}", file=sys.stderr)
         return 1

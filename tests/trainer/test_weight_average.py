@@ -87,7 +87,8 @@ def test_cli_refusals_name_the_file_and_write_nothing(tiny_config, tmp_path, cap
     if case == "other network":
         wide = dataclasses.replace(tiny_config, network=dataclasses.replace(tiny_config.network, pfn_channels=32))
         _write(b, wide.validate(), 1)
-        args, expect = [a, b], f"{b}: its model config differs from {a}'s in 'network'"
+        args, expect = [a, b], (f"{b}: only checkpoints of one model can be averaged "
+                                f"({a} has network.pfn_channels=16, {b} has 32)")
     elif case == "one input":
         args, expect = [a], "at least two checkpoints, got 1"
     elif case == "missing":
