@@ -2,13 +2,18 @@
 eager-PyTorch baseline on the same frames in the same run.
 
     python -m benchmarks.hz --data ROOT [--split test] [--model MODEL_DIR] [--frames 200]
-                            [--threads N] [--mirror-pass] [--json OUT]
+                            [--threads N] [--mirror-pass] [--one-pass] [--onnx-pfn] [--json OUT]
 
 Depth frames are read into memory first; each detector gets warm-up frames, then every
 frame's wall time (depth in memory -> detections out) and its stage times are kept.
-Hz is 1000 / the median frame time; latency p50/p95 are over the same frames. --mirror-pass also
-times each precision with the network's second pass over the mirrored cloud (runtime/mirror_pass.py),
-reported as "fp32 mirror pass" and "int8 mirror pass".
+Hz is 1000 / the median frame time; latency p50/p95 are over the same frames. "fp32" and "int8" run
+the model as its config says (the shipped model's post.mirror_pass is on: the network's second pass
+over the mirrored cloud, runtime/mirror_pass.py); --mirror-pass also times each precision with the
+mirror pass on ("fp32 mirror pass", "int8 mirror pass"), --one-pass with it off ("fp32 one pass", ...);
+"mirror_pass" says per setup whether it ran. The baseline runs one pass, so its ratio is taken
+against the default precision's one-pass setup. The PFN runs in numba (runtime/pillar_net.py;
+"pfn_backend" says so per setup); --onnx-pfn also times every setup with it in onnxruntime, as
+"int8 onnxruntime pfn" and so on, for the ratio of the two on the same frames in the same run.
 """
 
 from __future__ import annotations
@@ -38,8 +43,8 @@ def load_frames(root: Path, split: str | None, n_frames: int) -> list:
 
 
 def run_runtime(model_dir: Path, precision: str, frames: list, threads: int, warmup: int,
-                mirror_pass: bool | None = None) -> dict:
-    det = Detector(model_dir, precision=precision, threads=threads, mirror_pass=mirror_pass)
+                mirror_pass: bool | None = None, numba_pfn: bool = True) -> dict:
+    det = Detector(model_dir, precision=precision, threads=threads, mirror_pass=mirror_pass, numba_pfn=numba_pfn)
     det.warm_up()
     for f in frames[:warmup]:
         det.detect(f)
@@ -51,7 +56,8 @@ def run_runtime(model_dir: Path, precision: str, frames: list, threads: int, war
         wall.append((time.perf_counter() - t0) * 1e3)
         counts.append(len(d))
     p50 = det.timer.percentiles(50)
-    return {"wall_ms": wall, "stages_p50": {s: p50[s] for s in STAGES}, "detections": counts}
+    return {"wall_ms": wall, "stages_p50": {s: p50[s] for s in STAGES}, "detections": counts,
+            "mirror_pass": det.mirror_pass, "pfn_backend": det.pfn_backend}
 
 
 def run_baseline(checkpoint: Path, frames: list, threads: int, warmup: int) -> dict:
@@ -102,6 +108,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=os.cpu_count())
     p.add_argument("--no-baseline", action="store_true")
     p.add_argument("--mirror-pass", action="store_true", help="also time each precision with the mirror pass")
+    p.add_argument("--one-pass", action="store_true", help="also time each precision without the mirror pass")
+    p.add_argument("--onnx-pfn", action="store_true", help="also time each setup with the PFN in onnxruntime")
     p.add_argument("--json", type=Path, default=None)
     return p
 
@@ -111,32 +119,51 @@ def main(argv: list[str] | None = None) -> int:
     frames = load_frames(args.data, args.split, args.frames)
     precisions = [p for p in ("fp32", "int8") if all(f.is_file() for f in model_files(args.model, p))]
     out: dict = {"hz": {}, "default": default_precision(args.model), "latency_ms": {}, "stages_ms": {},
-                 "threads": args.threads, "frames": len(frames), "machine": machine()}
+                 "mirror_pass": {}, "pfn_backend": {}, "threads": args.threads, "frames": len(frames),
+                 "machine": machine()}
     runs = {}
     setups = [(prec, None) for prec in precisions]
     if args.mirror_pass:
         setups += [(prec, True) for prec in precisions]
-    for prec, mirror in setups:
-        name = f"{prec} mirror pass" if mirror else prec
-        r = run_runtime(args.model, prec, frames, args.threads, args.warmup, mirror)
+    if args.one_pass:
+        setups += [(prec, False) for prec in precisions]
+    setups = [(prec, mirror, True) for prec, mirror in setups]
+    if args.onnx_pfn:
+        setups += [(prec, mirror, False) for prec, mirror, _ in setups]
+    for prec, mirror, numba_pfn in setups:
+        name = prec + {None: "", True: " mirror pass", False: " one pass"}[mirror] \
+            + ("" if numba_pfn else " onnxruntime pfn")
+        r = run_runtime(args.model, prec, frames, args.threads, args.warmup, mirror, numba_pfn)
         runs[name] = r
+        out["mirror_pass"][name] = r["mirror_pass"]
+        out["pfn_backend"][name] = r["pfn_backend"]
         s = summarize(r["wall_ms"])
         out["hz"][name] = s["hz"]
         out["latency_ms"][name] = {"p50": s["p50"], "p95": s["p95"]}
         out["stages_ms"][name] = {k: round(v, 3) for k, v in r["stages_p50"].items()}
         print(f"{name}: {s['hz']} Hz, p50 {s['p50']} ms, p95 {s['p95']} ms", file=sys.stderr)
     checkpoint = args.checkpoint or args.model / "model.pth"
+    # the baseline runs one pass: compare it with the runtime's one-pass setups
+    one_pass = {prec: next((n for n in (prec, f"{prec} one pass") if n in runs and not runs[n]["mirror_pass"]), None)
+                for prec in ("fp32", out["default"])}
     if not args.no_baseline and checkpoint.is_file():
         b = run_baseline(checkpoint, frames, args.threads, args.warmup)
         s = summarize(b["wall_ms"])
         out["baseline_hz"] = s["hz"]
         out["baseline_latency_ms"] = {"p50": s["p50"], "p95": s["p95"]}
-        ours = np.asarray(runs[out["default"]]["wall_ms"])
-        # frame for frame: the median of per-frame speed-ups on the same frames
-        out["ratio_vs_baseline"] = round(float(np.median(np.asarray(b["wall_ms"]) / ours)), 2)
-        out["baseline_same_counts"] = runs["fp32"]["detections"] == b["detections"] if "fp32" in runs else None
-        print(f"baseline: {s['hz']} Hz; ours ({out['default']}) / baseline = {out['ratio_vs_baseline']}x",
-              file=sys.stderr)
+        ours_name = one_pass[out["default"]]
+        if ours_name is not None:
+            # frame for frame: the median of per-frame speed-ups on the same frames
+            ours = np.asarray(runs[ours_name]["wall_ms"])
+            out["ratio_vs_baseline"] = round(float(np.median(np.asarray(b["wall_ms"]) / ours)), 2)
+            out["ratio_of"] = ours_name
+            print(f"baseline: {s['hz']} Hz; ours ({ours_name}) / baseline = {out['ratio_vs_baseline']}x",
+                  file=sys.stderr)
+        else:
+            print(f"baseline: {s['hz']} Hz (add --one-pass for the ratio: the model's default runs the mirror pass)",
+                  file=sys.stderr)
+        out["baseline_same_counts"] = runs[one_pass["fp32"]]["detections"] == b["detections"] \
+            if one_pass["fp32"] else None
     for prec in out["stages_ms"]:
         total = sum(out["stages_ms"][prec].values())
         print(f"\n{prec} stage p50 ms (share):", file=sys.stderr)

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from agopp.runtime.atomic_files import atomic_path, write_text_atomic
-from agopp.runtime.config import ModelConfig, with_overrides
+from agopp.runtime.config import ModelConfig, with_post_overrides
 from agopp.runtime.errors import AgoppError
 from agopp.runtime.sessions import (
     BACKBONE_INPUTS,
@@ -139,11 +139,7 @@ def main(argv: list[str] | None = None) -> int:
         from agopp.trainer.predict import load_model
 
         model, cfg = load_model(args.checkpoint)
-        not_post = [a for a in args.set if not a.startswith("post.")]
-        if not_post:
-            raise AgoppError(f"--set {not_post[0]!r}: only post.* fields can change at export "
-                             "(the other sections must match the weights)")
-        cfg = with_overrides(cfg, args.set)
+        cfg = with_post_overrides(cfg, args.set, "an export")
         out = Path(args.out)
         export_fp32(model, cfg, out)
         diffs = parity(model, cfg, out, "fp32")

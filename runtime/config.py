@@ -265,6 +265,16 @@ def with_overrides(cfg: ModelConfig, assignments: list[str]) -> ModelConfig:
     return ModelConfig.from_dict(d, "--set")
 
 
+def with_post_overrides(cfg: ModelConfig, assignments: list[str], where: str) -> ModelConfig:
+    """with_overrides for post.* fields only: a trained model's other sections are fixed by its
+    weights, so a tool that writes a model (agopp-export, agopp-average) may change only these."""
+    not_post = [a for a in assignments if not a.startswith("post.")]
+    if not_post:
+        raise AgoppError(f"--set {not_post[0]!r}: only post.* fields can change in {where} "
+                         "(the other sections must match the weights)")
+    return with_overrides(cfg, assignments)
+
+
 def require_same_config(a: ModelConfig, b: ModelConfig, name_a: str, name_b: str) -> None:
     """Raise ConfigMismatch naming the first field where a and b differ, with both values."""
     fa, fb = _flatten(a.to_dict()), _flatten(b.to_dict())

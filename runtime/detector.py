@@ -5,8 +5,12 @@
 
 Stages, each timed under its fixed name: backproject -> pillarize -> pfn -> scatter ->
 backbone_head -> decode -> nms -> box_fusion -> pothole_heights. Buffers are allocated once here; a stage's
-output is a view into them and lasts until the next frame. With the mirror pass (runtime/mirror_pass.py),
-pillarize through decode run a second time on the mirrored cloud, timed under the same names.
+output is a view into them and lasts until the next frame. The PFN runs in numba with the weights read
+back from pfn.onnx (runtime/pillar_net.py) when that reproduces the session, else in onnxruntime
+(`pfn_backend` says which). With the mirror pass (runtime/mirror_pass.py), scatter through decode run a
+second time on the mirrored cloud, timed under the same names; on a grid symmetric in y its pillars are
+the first pass's, and the numba PFN gives both passes' vectors in one loop. Otherwise the mirrored cloud
+is pillarized and run through the PFN again.
 """
 
 from __future__ import annotations
@@ -26,6 +30,7 @@ from .frames import DepthFrame
 from .geometry import Intrinsics, Mount
 from .mirror_pass import join_passes, mean_pass_scores, mirror_points_y
 from .nms import rotated_nms
+from .pillar_net import fast_pfn, is_y_symmetric, mirror_cells, pillar_vectors, pillar_vectors_and_mirrored
 from .pillars import PillarBuffers, pillarize, scatter
 from .pothole_heights import pothole_heights_from_points, pothole_label
 from .sessions import ModelSessions
@@ -36,7 +41,7 @@ class Detector:
     def __init__(self, model_dir: str | Path, precision: str = "fp32", threads: int | None = None,
                  pixel_stride: int | None = None, score_threshold: float | None = None,
                  pothole_heights: bool | None = None, box_fusion: bool | None = None,
-                 mirror_pass: bool | None = None):
+                 mirror_pass: bool | None = None, numba_pfn: bool = True):
         self.sessions = ModelSessions.open(model_dir, precision, threads)
         self.precision = precision
         self.config: ModelConfig = self.sessions.config
@@ -57,12 +62,21 @@ class Detector:
         self._points = np.empty((g.max_points, 4), np.float32)
         self._pillars = PillarBuffers.allocate(g, n.n_point_features)
         self._pseudo_image = np.zeros((1, n.pfn_channels, ny, nx), np.float32)
+        # False runs the PFN in onnxruntime (the reference the numba kernel is checked against)
+        self._pfn_affine, why = fast_pfn(self.sessions.run_pfn, g.max_points_per_pillar, n.n_point_features) \
+            if numba_pfn else (None, "asked for")
+        self.pfn_backend = "numba" if self._pfn_affine is not None else f"onnxruntime ({why})"
+        self._vectors = np.empty((g.max_pillars, n.pfn_channels), np.float32)
+        # the mirror pass reuses the first pass's pillars when the grid maps onto itself under y -> -y
+        self._mirror_from_pillars = self._pfn_affine is not None and is_y_symmetric(g)
         self._crop = CropRange.from_grid(g)
         self.anchors = anchor_grid(self.config)
         n_anchors = int(np.prod(self.anchors.shape[:3]))
         self._decode = DecodeBuffers.allocate(n_anchors, self.config.post.max_candidates)
-        # the mirrored pass's own points and candidates: the first pass's must survive it
+        # the mirrored pass's own points (or vectors and cells) and candidates: the first pass's must survive it
         self._points_mirrored = np.empty_like(self._points) if self.mirror_pass else None
+        self._vectors_mirrored = np.empty_like(self._vectors) if self.mirror_pass else None
+        self._cells_mirrored = np.empty((g.max_pillars, 2), np.int32) if self.mirror_pass else None
         self._decode_mirrored = DecodeBuffers.allocate(n_anchors, self.config.post.max_candidates) \
             if self.mirror_pass else None
         self._ring_z = np.empty(g.max_points, np.float64)
@@ -88,6 +102,8 @@ class Detector:
 
     def pillar_vectors(self, pillars: Pillars) -> np.ndarray:
         """(P, C) float32; P must be > 0 (onnxruntime refuses an empty axis)."""
+        if self._pfn_affine is not None:
+            return pillar_vectors(pillars.features, pillars.n_points, self._pfn_affine, self._vectors)
         return self.sessions.run_pfn(pillars.features, pillars.n_points)
 
     def pseudo_image(self, vectors: np.ndarray, pillars: Pillars) -> np.ndarray:
@@ -110,14 +126,25 @@ class Detector:
             # No valid depth inside the grid: no evidence, so no boxes (the network would
             # still score anchors on an all-zero pseudo-image).
             return Detections.empty(frame.frame_id, t.end_frame())
-        cand = self._candidates(pillars, self._decode)
-        boxes, scores, labels, pass_index = cand.boxes, cand.scores, cand.labels, None
-        if self.mirror_pass:
-            # both passes' stages add into the same timers: a stage's time is what it costs the frame
-            with t("pillarize"):
-                mirrored = self.pillars_of(mirror_points_y(points, self._points_mirrored))
-            if mirrored.n_pillars:
-                boxes, scores, labels, pass_index = join_passes(cand, self._candidates(mirrored, self._decode_mirrored))
+        # both passes' stages add into the same timers: a stage's time is what it costs the frame
+        if self.mirror_pass and self._mirror_from_pillars:
+            with t("pfn"):
+                vectors, vectors_mirrored = pillar_vectors_and_mirrored(
+                    pillars.features, pillars.n_points, self._pfn_affine, self._vectors, self._vectors_mirrored)
+            cand = self._candidates(vectors, pillars.cells, self._decode)
+            with t("scatter"):
+                cells_mirrored = mirror_cells(pillars.cells, self.config.grid.shape[0], self._cells_mirrored)
+            mirrored = self._candidates(vectors_mirrored, cells_mirrored, self._decode_mirrored)
+            boxes, scores, labels, pass_index = join_passes(cand, mirrored)
+        else:
+            cand = self._candidates_of_pillars(pillars, self._decode)
+            boxes, scores, labels, pass_index = cand.boxes, cand.scores, cand.labels, None
+            if self.mirror_pass:
+                with t("pillarize"):
+                    mirrored = self.pillars_of(mirror_points_y(points, self._points_mirrored))
+                if mirrored.n_pillars:
+                    boxes, scores, labels, pass_index = join_passes(
+                        cand, self._candidates_of_pillars(mirrored, self._decode_mirrored))
         with t("nms"):
             keep = rotated_nms(boxes, scores, labels, post.nms_iou, len(boxes), post.max_detections)
         with t("box_fusion"):
@@ -132,13 +159,17 @@ class Detector:
         stage_ms = t.end_frame()
         return Detections(np.ascontiguousarray(kept, np.float32), kept_labels, kept_scores, frame.frame_id, stage_ms)
 
-    def _candidates(self, pillars: Pillars, buffers: DecodeBuffers) -> Candidates:
+    def _candidates_of_pillars(self, pillars: Pillars, buffers: DecodeBuffers) -> Candidates:
         """One pass of the network over pillarized points, decoded into `buffers`."""
-        t, post = self.timer, self.config.post
-        with t("pfn"):
+        with self.timer("pfn"):
             vectors = self.pillar_vectors(pillars)
+        return self._candidates(vectors, pillars.cells, buffers)
+
+    def _candidates(self, vectors: np.ndarray, cells: np.ndarray, buffers: DecodeBuffers) -> Candidates:
+        """Pillar vectors at their cells -> the backbone's candidates, decoded into `buffers`."""
+        t, post = self.timer, self.config.post
         with t("scatter"):
-            pseudo = self.pseudo_image(vectors, pillars)
+            pseudo = scatter(vectors, cells, self.config.grid, self._pseudo_image)
         with t("backbone_head"):
             maps = self.head_maps(pseudo)
         with t("decode"):

@@ -7,8 +7,12 @@ two views. Run on the cloud with y -> -y, its candidates mirrored back (y -> -y,
 kept box's score becomes the mean over the two passes of the best score that pass gave the
 object: an object only one pass finds keeps half its score, one both find keeps about its own.
 
-It costs a second pillarize, PFN, scatter, backbone and decode: the frame takes about twice as
-long (README, Results). Off unless `post.mirror_pass` or `--mirror-pass` asks for it.
+On a grid symmetric in y the mirrored cloud's pillars are the first pass's (cells iy -> ny - 1 - iy,
+the y features negated), so the detector reuses them and the numba PFN gives both passes' vectors
+in one loop (runtime/pillar_net.py); the second pass then costs a scatter, the backbone, a decode
+and twice the candidates in NMS and fusion (README, Results). Elsewhere the mirrored cloud
+(`mirror_points_y`) is pillarized and run through the PFN again. Off unless `post.mirror_pass` or
+`--mirror-pass` asks for it.
 """
 
 from __future__ import annotations

@@ -27,6 +27,9 @@ from numba import njit
 from .arrays import Pillars
 from .config import GridConfig
 
+# The features that change sign when the cloud is mirrored in y (y, yc, yp): the rest keep theirs.
+Y_FEATURES = (1, 5, 8)
+
 
 @dataclass(frozen=True)
 class PillarBuffers:

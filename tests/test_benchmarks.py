@@ -12,6 +12,7 @@ torch = pytest.importorskip("torch")
 from agopp.export.onnx import export_fp32  # noqa: E402
 from agopp.runtime.backproject import CropRange, backproject_within_capacity  # noqa: E402
 from agopp.runtime.cli import DEFAULT_MODEL_DIR  # noqa: E402
+from agopp.runtime.config import with_overrides  # noqa: E402
 from agopp.runtime.detector import Detector  # noqa: E402
 from agopp.runtime.pillars import PillarBuffers, pillarize  # noqa: E402
 from agopp.runtime.sources.replay import DatasetReplay  # noqa: E402
@@ -78,6 +79,33 @@ def test_hz_writes_the_documented_json(tmp_path, tiny_config):
     out = json.loads((tmp_path / "hz2.json").read_text())
     assert set(out["hz"]) == {"fp32", "fp32 mirror pass"} and "baseline_hz" not in out
     assert set(out["stages_ms"]["fp32 mirror pass"]) == set(out["stages_ms"]["fp32"])
+    assert out["pfn_backend"] == {"fp32": "numba", "fp32 mirror pass": "numba"}
+    assert out["mirror_pass"] == {"fp32": False, "fp32 mirror pass": True}
+    # --onnx-pfn adds every setup again with the PFN in onnxruntime
+    assert main(["--data", SAMPLE, "--model", str(tmp_path / "m"), "--frames", "4", "--warmup", "1", "--no-baseline",
+                 "--onnx-pfn", "--json", str(tmp_path / "hz3.json")]) == 0
+    out = json.loads((tmp_path / "hz3.json").read_text())
+    assert out["pfn_backend"] == {"fp32": "numba", "fp32 onnxruntime pfn": "onnxruntime (asked for)"}
+
+
+def test_hz_of_a_model_whose_default_is_the_mirror_pass(tmp_path, tiny_config):
+    from benchmarks.hz import main
+
+    cfg = with_overrides(tiny_config, ["post.mirror_pass=true"])
+    model = spread_model(cfg)
+    export_fp32(model, cfg, tmp_path / "m")
+    torch.save({"model": model.state_dict(), "config": cfg.to_dict()}, tmp_path / "m" / "model.pth")
+    args = ["--data", SAMPLE, "--model", str(tmp_path / "m"), "--frames", "4", "--warmup", "1"]
+    # the plain setup is the model's default, the mirror pass; the baseline (one pass) needs --one-pass for its ratio
+    assert main([*args, "--json", str(tmp_path / "a.json")]) == 0
+    out = json.loads((tmp_path / "a.json").read_text())
+    assert out["mirror_pass"] == {"fp32": True} and "ratio_vs_baseline" not in out and out["baseline_hz"] > 0
+    assert out["baseline_same_counts"] is None
+    assert main([*args, "--one-pass", "--json", str(tmp_path / "b.json")]) == 0
+    out = json.loads((tmp_path / "b.json").read_text())
+    assert out["mirror_pass"] == {"fp32": True, "fp32 one pass": False}
+    assert out["ratio_of"] == "fp32 one pass" and out["ratio_vs_baseline"] > 0
+    assert isinstance(out["baseline_same_counts"], bool)
 
 
 def test_resized_frame_keeps_each_pixels_ray():

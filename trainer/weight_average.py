@@ -4,7 +4,8 @@ Checkpoints of one lineage (a run and the warm starts that grew from it) lie in 
 loss, and the mean of their weights tends to score better than any one of them (Wortsman et al.,
 "Model soups", 2022; Izmailov et al.'s SWA averages along one run the same way). The shipped model
 is such a mean (README, Results). The inputs must share the model config: grid, anchors, classes
-and network (the post-processing section may differ; the first checkpoint's is kept). Every
+and network (the post-processing section may differ; the first checkpoint's is kept, changed by
+`--set post.FIELD=VALUE`, e.g. the shipped model's post.mirror_pass=true). Every
 floating-point tensor, BatchNorm running statistics included, is the plain mean over the inputs,
 computed in float64; the integer BatchNorm step counters are the first input's. Recomputing the
 running statistics from training frames instead (SWA's last step) scored lower on val here.
@@ -25,7 +26,7 @@ from typing import Sequence
 
 import torch
 
-from agopp.runtime.config import require_same_config
+from agopp.runtime.config import ModelConfig, require_same_config, with_post_overrides
 from agopp.runtime.errors import AgoppError, ConfigMismatch
 
 from .checkpoint import read_model_checkpoint, save_checkpoint
@@ -58,9 +59,10 @@ def average_state_dicts(state_dicts: Sequence[dict], names: Sequence[str] | None
     return out
 
 
-def average_checkpoints(paths: Sequence[str | Path]) -> dict:
+def average_checkpoints(paths: Sequence[str | Path], post_overrides: Sequence[str] = ()) -> dict:
     """Checkpoint files (loaded weights_only) -> a checkpoint dict of their mean weights, with the
-    first one's config and "averaged_from": [{"path", "epoch"}] naming the inputs."""
+    first one's config (its post.* fields changed by post_overrides, "post.FIELD=VALUE" each) and
+    "averaged_from": [{"path", "epoch"}] naming the inputs."""
     paths = [Path(p) for p in paths]
     if len(paths) < 2:
         raise AgoppError(f"averaging needs at least two checkpoints, got {len(paths)}")
@@ -74,8 +76,9 @@ def average_checkpoints(paths: Sequence[str | Path]) -> dict:
             require_same_config(cfgs[0], dataclasses.replace(cfg, post=cfgs[0].post), str(paths[0]), str(path))
         except ConfigMismatch as e:
             raise AgoppError(f"{path}: only checkpoints of one model can be averaged ({e})") from None
+    config: ModelConfig = with_post_overrides(cfgs[0], list(post_overrides), "an averaged checkpoint")
     weights = average_state_dicts([c["model"] for c in ckpts], [str(p) for p in paths])
-    return {"model": weights, "config": cfgs[0].to_dict(),
+    return {"model": weights, "config": config.to_dict(),
             "averaged_from": [{"path": str(p), "epoch": int(c.get("epoch", 0))} for p, c in zip(paths, ckpts)]}
 
 
@@ -83,6 +86,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="agopp-average", description=__doc__.split("\n\n")[0])
     p.add_argument("checkpoints", nargs="+", type=Path, help="two or more checkpoints of one model config")
     p.add_argument("--out", type=Path, required=True, help="the averaged checkpoint to write (atomically)")
+    p.add_argument("--set", action="append", default=[], metavar="post.FIELD=VALUE",
+                   help="change a post-processing default of the output, e.g. post.mirror_pass=true (repeatable)")
     return p
 
 
@@ -91,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if not args.out.parent.is_dir():  # before reading and averaging every input
             raise AgoppError(f"{args.out.parent}: folder does not exist")
-        save_checkpoint(args.out, average_checkpoints(args.checkpoints))
+        save_checkpoint(args.out, average_checkpoints(args.checkpoints, args.set))
     except AgoppError as e:
         print(f"error: {e}", file=sys.stderr)
         return 1

@@ -105,11 +105,16 @@ def torch_detections(model, cfg, detector, frame, mirror_pass=False):
     return dataclasses.replace(det, boxes=boxes)
 
 
-@pytest.mark.parametrize("seed,mirror_pass", [(0, False), (1, False), (2, False), (0, True), (1, True)])
-def test_runtime_detections_match_pytorch(tmp_path, tiny_config, seed, mirror_pass):
+@pytest.mark.parametrize("seed,mirror_pass,numba_pfn", [(0, False, True), (1, False, True), (2, False, True),
+                                                         (0, True, True), (1, True, True), (0, False, False),
+                                                         (1, True, False)])
+def test_runtime_detections_match_pytorch(tmp_path, tiny_config, seed, mirror_pass, numba_pfn):
     model = spread_model(tiny_config, seed)
     export_fp32(model, tiny_config, tmp_path / "m")
-    detector = Detector(tmp_path / "m", mirror_pass=mirror_pass)
+    detector = Detector(tmp_path / "m", mirror_pass=mirror_pass, numba_pfn=numba_pfn)
+    # numba: the PFN's weights read back from pfn.onnx; the mirror pass then reuses the first pass's
+    # pillars (the tiny grid is symmetric in y), where onnxruntime's path pillarizes the mirrored cloud
+    assert detector.pfn_backend == ("numba" if numba_pfn else "onnxruntime (asked for)")
     frame = synthetic_ground_frame(96, 64)
     got = detector.detect(frame)
     want = torch_detections(model, tiny_config, detector, frame, mirror_pass)
@@ -158,7 +163,7 @@ def test_export_cli_round_trip(tmp_path, tiny_config, capsys):
     assert Detector(tmp_path / "mirror").mirror_pass and not Detector(tmp_path / "out").mirror_pass
     capsys.readouterr()
     assert export_main([str(tmp_path / "model.pth"), "--out", str(tmp_path / "o4"), "--set", "grid.pillar_size_m=0.1"]) == 2
-    assert "only post.* fields can change at export" in capsys.readouterr().err and not (tmp_path / "o4").exists()
+    assert "only post.* fields can change in an export" in capsys.readouterr().err and not (tmp_path / "o4").exists()
     assert export_main([str(tmp_path / "missing.pth"), "--out", str(tmp_path / "o2")]) == 2
     assert "checkpoint does not exist" in capsys.readouterr().err
     (tmp_path / "bad.pth").write_bytes(b"not a checkpoint")

@@ -78,6 +78,21 @@ def test_the_mean_of_one_model_twice_is_that_model(tiny_config, tmp_path):
     assert all(torch.equal(model.state_dict()[k], v) for k, v in sd.items())
 
 
+def test_set_changes_the_outputs_post_processing_only(tiny_config, tmp_path, capsys):
+    _write(tmp_path / "a.pth", tiny_config, 0)
+    _write(tmp_path / "b.pth", tiny_config, 1)
+    out = tmp_path / "o.pth"
+    assert main([str(tmp_path / "a.pth"), str(tmp_path / "b.pth"), "--out", str(out),
+                 "--set", "post.mirror_pass=true", "--set", "post.nms_iou=0.3"]) == 0
+    _, cfg = load_model(out)
+    assert cfg == with_overrides(tiny_config, ["post.mirror_pass=true", "post.nms_iou=0.3"]) and cfg.post.mirror_pass
+    # the weights fix every other section
+    assert main([str(tmp_path / "a.pth"), str(tmp_path / "b.pth"), "--out", str(tmp_path / "o2.pth"),
+                 "--set", "grid.pillar_size_m=0.1"]) == 1
+    err = capsys.readouterr().err
+    assert "only post.* fields can change in an averaged checkpoint" in err and not (tmp_path / "o2.pth").exists()
+
+
 @pytest.mark.parametrize("case", ["other network", "one input", "missing", "not a checkpoint", "no folder"])
 def test_cli_refusals_name_the_file_and_write_nothing(tiny_config, tmp_path, capsys, case):
     a = tmp_path / "a.pth"
