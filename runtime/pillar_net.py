@@ -23,7 +23,7 @@ passes' vectors: z = z_even + z_odd, z_mirrored = z_even - z_odd.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numba
 import numpy as np
@@ -47,6 +47,15 @@ class PfnAffine:
 
     weight: np.ndarray  # (F, C) float32
     bias: np.ndarray  # (C,) float32
+    # weight split by how its features behave under y -> -y (Y_FEATURES in weight_odd, the rest in
+    # weight_even), for the mirrored vectors; made once here, not on every frame
+    weight_even: np.ndarray = field(init=False, repr=False)
+    weight_odd: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self):
+        odd = (mirror_feature_signs(self.weight.shape[0]) < 0)[:, None]
+        object.__setattr__(self, "weight_even", np.where(odd, 0.0, self.weight).astype(np.float32))
+        object.__setattr__(self, "weight_odd", np.where(odd, self.weight, 0.0).astype(np.float32))
 
 
 def read_pfn_affine(run_pfn, n_slots: int, n_features: int) -> PfnAffine:
@@ -174,11 +183,8 @@ def pillar_vectors_and_mirrored(features: np.ndarray, n_points: np.ndarray, affi
     _check(features, n_points, affine, out)
     _check(features, n_points, affine, out_mirrored)
     P = len(n_points)
-    odd = (mirror_feature_signs(affine.weight.shape[0]) < 0)[:, None]
-    weight_even = np.where(odd, 0.0, affine.weight).astype(np.float32)
-    weight_odd = np.where(odd, affine.weight, 0.0).astype(np.float32)
-    _pillar_vectors_mirrored_kernel(features, n_points, weight_even, weight_odd, affine.bias, out, out_mirrored,
-                                    _n_blocks(P))
+    _pillar_vectors_mirrored_kernel(features, n_points, affine.weight_even, affine.weight_odd, affine.bias, out,
+                                    out_mirrored, _n_blocks(P))
     return out[:P], out_mirrored[:P]
 
 

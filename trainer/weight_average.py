@@ -5,7 +5,7 @@ loss, and the mean of their weights tends to score better than any one of them (
 "Model soups", 2022; Izmailov et al.'s SWA averages along one run the same way). The shipped model
 is such a mean (README, Results). The inputs must share the model config: grid, anchors, classes
 and network (the post-processing section may differ; the first checkpoint's is kept, changed by
-`--set post.FIELD=VALUE`, e.g. the shipped model's post.mirror_pass=true). Every
+`--set post.FIELD=VALUE`, e.g. post.mirror_pass=true). Every
 floating-point tensor, BatchNorm running statistics included, is the plain mean over the inputs,
 computed in float64; the integer BatchNorm step counters are the first input's. Recomputing the
 running statistics from training frames instead (SWA's last step) scored lower on val here.
