@@ -125,6 +125,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="quantize the pillar net too (default: int8 backbone_head, fp32 pillar net, which is faster)")
     p.add_argument("--quantize-head", action="store_true",
                    help="quantize the head's output convolutions too (default: they stay fp32, which is more accurate)")
+    p.add_argument("--quantize-upsampling", action="store_true",
+                   help="quantize the up branches' transposed convolutions and the concat too (default: they stay "
+                        "fp32; onnxruntime has no int8 ConvTranspose, so quantizing them only adds conversions)")
     p.add_argument("--set", action="append", default=[], metavar="post.FIELD=VALUE",
                    help="change a post-processing default in the exported model's config, e.g. post.mirror_pass=true "
                         "(repeatable; only post.*: the other sections must match the weights)")
@@ -150,7 +153,7 @@ def main(argv: list[str] | None = None) -> int:
             from .quantize import quantize_model_dir
 
             quantize_model_dir(out, cfg, args.calib, args.calib_split, args.calib_frames, args.activations,
-                               args.quantize_pfn, args.quantize_head)
+                               args.quantize_pfn, args.quantize_head, args.quantize_upsampling)
             d8 = parity(model, cfg, out, "int8")
             print("int8 vs torch, max abs diff: " + ", ".join(f"{k} {v:.2e}" for k, v in d8.items()))
         print(f"wrote {out}")

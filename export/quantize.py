@@ -9,6 +9,14 @@ By default the head's output convolutions (the nodes that write the graph's outp
 dir) stay fp32: they are 1x1 convolutions, a small share of the FLOPs, and the box residuals they
 write are where 8-bit steps show (on the shipped model's val split: int8 mAP 52.30 with them
 quantized, 54.46 without; fp32 53.71).
+
+By default the up branches' transposed convolutions, and every node from them to the Concat
+that joins the branches, stay fp32 too (`upsampling_node_names`). onnxruntime has no int8
+ConvTranspose: quantized, each ran in fp32 between a Dequantize and a Quantize, and the Concat
+then dequantized all 192 channels of the joined map for the fp32 head. Left in fp32, the int8
+graph's onnxruntime time fell from about 3.1 to 2.2 ms a frame on this project's CPU (the
+shipped model; README, Results), with val mAP level (int8 60.79 -> 61.26, seed 8080 59.85 -> 59.83).
+The EUCB variant has no transposed convolution, so its branches are quantized as before.
 """
 
 from __future__ import annotations
@@ -63,8 +71,35 @@ def output_node_names(path: Path) -> list[str]:
     return [n.name for n in graph.node if outputs.intersection(n.output)]
 
 
+def upsampling_node_names(path: Path) -> list[str]:
+    """Names of the nodes of an ONNX graph on a path from a ConvTranspose to the first Concat after
+    it, both included (the up branches of PointPillars' backbone, with their fused BN and ReLU)."""
+    import onnx
+
+    graph = onnx.load(str(path)).graph
+    consumers: dict[str, list] = {}
+    for n in graph.node:
+        for i in n.input:
+            consumers.setdefault(i, []).append(n)
+    names: list[str] = []
+    stack = [n for n in graph.node if n.op_type == "ConvTranspose"]
+    while stack:
+        node = stack.pop()
+        if node.name in names:
+            continue
+        names.append(node.name)
+        if node.op_type == "Concat":
+            continue
+        for o in node.output:
+            stack.extend(consumers.get(o, []))
+    kept = {n.name: n.op_type for n in graph.node if n.name in names}
+    if kept and "Concat" not in kept.values():
+        raise AgoppError(f"{path}: its transposed convolutions reach no Concat; the up branches are not where expected")
+    return names
+
+
 def quantize_graph(src: Path, dst: Path, inputs: list[dict], activations: str, cfg: ModelConfig,
-                   keep_outputs_fp32: bool = False) -> None:
+                   keep_outputs_fp32: bool = False, keep_upsampling_fp32: bool = False) -> None:
     from onnxruntime.quantization import QuantFormat, QuantType, quantize_static
     from onnxruntime.quantization.shape_inference import quant_pre_process
 
@@ -73,6 +108,8 @@ def quantize_graph(src: Path, dst: Path, inputs: list[dict], activations: str, c
         pre = Path(scratch) / "pre.onnx"  # shape-inferred, fused copy the quantizer works from
         quant_pre_process(str(src), str(pre), skip_symbolic_shape=True)
         exclude = output_node_names(pre) if keep_outputs_fp32 else []
+        if keep_upsampling_fp32:
+            exclude += [n for n in upsampling_node_names(pre) if n not in exclude]
         quantize_static(str(pre), str(tmp), _ListReader(inputs), quant_format=QuantFormat.QDQ,
                         per_channel=True, activation_type=act, weight_type=QuantType.QInt8,
                         nodes_to_exclude=exclude, extra_options={"ActivationSymmetric": activations == "s8"})
@@ -81,7 +118,7 @@ def quantize_graph(src: Path, dst: Path, inputs: list[dict], activations: str, c
 
 def quantize_model_dir(model_dir: str | Path, cfg: ModelConfig, calib_root: str | Path, split: str = "train",
                        n_frames: int = 32, activations: str = "u8", quantize_pfn: bool = False,
-                       quantize_head: bool = False) -> tuple[Path, Path]:
+                       quantize_head: bool = False, quantize_upsampling: bool = False) -> tuple[Path, Path]:
     model_dir = Path(model_dir)
     pfn_in, bh_in = calibration_inputs(model_dir, calib_root, split, n_frames)
     (pfn32, bh32), (pfn8, bh8) = model_files(model_dir, "fp32"), model_files(model_dir, "int8")
@@ -92,6 +129,7 @@ def quantize_model_dir(model_dir: str | Path, cfg: ModelConfig, calib_root: str 
         # int8 Q/DQ nodes add to (measured 1.7x slower), so the int8 pair keeps it in fp32.
         with atomic_path(pfn8) as tmp:
             shutil.copyfile(pfn32, tmp)
-    quantize_graph(bh32, bh8, bh_in, activations, cfg, keep_outputs_fp32=not quantize_head)
+    quantize_graph(bh32, bh8, bh_in, activations, cfg, keep_outputs_fp32=not quantize_head,
+                   keep_upsampling_fp32=not quantize_upsampling)
     return pfn8, bh8
 

@@ -50,6 +50,37 @@ def _is_member(boxes, labels, k, j, iou_threshold, off, radius, buf_in, buf_out)
 
 
 @njit(cache=True)
+def _add_member(acc, boxes, j, w, ref):
+    """Add candidate j, weight w, to a kept box's running sums acc (7,), its heading taken relative
+    to the kept box's, ref; returns w."""
+    d = _fold(boxes[j, 6] - ref, math.pi)
+    sx, sy = boxes[j, 3], boxes[j, 4]
+    if abs(d) >= math.pi / 4:
+        sx, sy = sy, sx
+        d = _fold(d + math.pi / 2, math.pi)  # now within an eighth of a turn
+    acc[0] += w * boxes[j, 0]
+    acc[1] += w * boxes[j, 1]
+    acc[2] += w * boxes[j, 2]
+    acc[3] += w * sx
+    acc[4] += w * sy
+    acc[5] += w * boxes[j, 5]
+    acc[6] += w * d
+    return w
+
+
+@njit(cache=True)
+def _write_fused(acc, w_sum, boxes, k, out, r):
+    """out[r] = the fused box from the sums, or kept box k itself when every member scored 0."""
+    if w_sum > 0.0:
+        for c in range(6):
+            out[r, c] = acc[c] / w_sum
+        out[r, 6] = _fold(boxes[k, 6] + acc[6] / w_sum, 2 * math.pi)
+    else:  # nothing to weigh, the kept box stands
+        for c in range(7):
+            out[r, c] = boxes[k, c]
+
+
+@njit(cache=True)
 def _fuse_kernel(boxes, scores, labels, keep, iou_threshold, sign_x, sign_y, out):
     """boxes (K, 7) float64, scores (K,) float64, labels (K,) int64, keep (D,) int64 ->
     out (D, 7) float64, the fused box of each kept one."""
@@ -57,33 +88,12 @@ def _fuse_kernel(boxes, scores, labels, keep, iou_threshold, sign_x, sign_y, out
     acc = np.empty(7)
     for r in range(keep.shape[0]):
         k = keep[r]
-        ref = boxes[k, 6]
         acc[:] = 0.0
         w_sum = 0.0
         for j in range(boxes.shape[0]):
-            if not _is_member(boxes, labels, k, j, iou_threshold, off, radius, buf_in, buf_out):
-                continue
-            w = scores[j]
-            d = _fold(boxes[j, 6] - ref, math.pi)
-            sx, sy = boxes[j, 3], boxes[j, 4]
-            if abs(d) >= math.pi / 4:
-                sx, sy = sy, sx
-                d = _fold(d + math.pi / 2, math.pi)  # now within an eighth of a turn
-            acc[0] += w * boxes[j, 0]
-            acc[1] += w * boxes[j, 1]
-            acc[2] += w * boxes[j, 2]
-            acc[3] += w * sx
-            acc[4] += w * sy
-            acc[5] += w * boxes[j, 5]
-            acc[6] += w * d
-            w_sum += w
-        if w_sum > 0.0:
-            for c in range(6):
-                out[r, c] = acc[c] / w_sum
-            out[r, 6] = _fold(ref + acc[6] / w_sum, 2 * math.pi)
-        else:  # every member scored 0: nothing to weigh, the kept box stands
-            for c in range(7):
-                out[r, c] = boxes[k, c]
+            if _is_member(boxes, labels, k, j, iou_threshold, off, radius, buf_in, buf_out):
+                w_sum += _add_member(acc, boxes, j, scores[j], boxes[k, 6])
+        _write_fused(acc, w_sum, boxes, k, out, r)
 
 
 def check_clusters(keep: np.ndarray, n_candidates: int, iou_threshold: float) -> None:

@@ -21,7 +21,7 @@ from .anchors import BOX_CODE_SIZE, DIR_OFFSET_RAD, N_DIR_BINS
 from .arrays import Detections, HeadMaps
 from .box_fusion import fuse_suppressed
 from .config import PostprocessConfig
-from .mirror_pass import join_passes, mean_pass_scores
+from .mirror_pass import fused_boxes_and_mean_pass_scores, join_passes, mean_pass_scores
 from .nms import rotated_nms
 
 
@@ -180,6 +180,8 @@ def kept_boxes_and_scores(boxes: np.ndarray, scores: np.ndarray, labels: np.ndar
     """What follows NMS, for postprocess and the Detector alike: the kept boxes (fused with the
     candidates they suppressed when `fuse`) and their scores (the mean of the passes' best when
     two passes were joined, pass_index not None; NMS's otherwise)."""
+    if fuse and pass_index is not None:
+        return fused_boxes_and_mean_pass_scores(boxes, scores, labels, pass_index, keep, fusion_iou)
     kept = fuse_suppressed(boxes, scores, labels, keep, fusion_iou) if fuse else boxes[keep]
     kept_scores = scores[keep] if pass_index is None else \
         mean_pass_scores(boxes, scores, labels, pass_index, keep, fusion_iou)

@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numba import njit
 
-from .box_fusion import _is_member, check_clusters
+from .box_fusion import _add_member, _is_member, _write_fused, check_clusters
 from .errors import AgoppError
 from .geometry import wrap_angle
 from .iou import _SIGN_X, _SIGN_Y, _pairwise_setup
@@ -82,11 +82,30 @@ def _mean_pass_scores_kernel(boxes, scores, labels, pass_index, keep, iou_thresh
         out[r] = best.sum() / n_passes
 
 
-def mean_pass_scores(boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray, pass_index: np.ndarray,
-                     keep: np.ndarray, iou_threshold: float, n_passes: int = N_PASSES) -> np.ndarray:
-    """For each kept box k: the mean over the passes of the best score among the candidates of k's
-    class whose BEV IoU with k is strictly above iou_threshold (k included), 0 for a pass with none.
-    boxes (K, 7), scores (K,), labels (K,), pass_index (K,) in [0, n_passes), keep (D,) -> (D,) float32."""
+@njit(cache=True)
+def _fuse_and_mean_pass_scores_kernel(boxes, scores, labels, pass_index, keep, iou_threshold, n_passes, sign_x,
+                                      sign_y, out_boxes, out_scores):
+    """_fuse_kernel and _mean_pass_scores_kernel in one loop: a cluster's members are found once."""
+    off, radius, buf_in, buf_out = _pairwise_setup(boxes, sign_x, sign_y)
+    best = np.empty(n_passes)
+    acc = np.empty(7)
+    for r in range(keep.shape[0]):
+        k = keep[r]
+        best[:] = 0.0
+        acc[:] = 0.0
+        w_sum = 0.0
+        for j in range(boxes.shape[0]):
+            if not _is_member(boxes, labels, k, j, iou_threshold, off, radius, buf_in, buf_out):
+                continue
+            w_sum += _add_member(acc, boxes, j, scores[j], boxes[k, 6])
+            p = pass_index[j]
+            if scores[j] > best[p]:
+                best[p] = scores[j]
+        _write_fused(acc, w_sum, boxes, k, out_boxes, r)
+        out_scores[r] = best.sum() / n_passes
+
+
+def _checked_passes(boxes, scores, labels, pass_index, keep, iou_threshold, n_passes):
     b = check_candidates(boxes, scores, labels)
     passes = np.asarray(pass_index)
     if passes.shape != (len(b),) or passes.dtype.kind not in "iu":
@@ -94,7 +113,34 @@ def mean_pass_scores(boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray, 
     if len(passes) and (passes.min() < 0 or passes.max() >= n_passes):
         raise AgoppError(f"pass_index must lie in [0, {n_passes}), got {passes.min()}..{passes.max()}")
     check_clusters(keep, len(b), iou_threshold)
+    return b, passes.astype(np.int64)
+
+
+def mean_pass_scores(boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray, pass_index: np.ndarray,
+                     keep: np.ndarray, iou_threshold: float, n_passes: int = N_PASSES) -> np.ndarray:
+    """For each kept box k: the mean over the passes of the best score among the candidates of k's
+    class whose BEV IoU with k is strictly above iou_threshold (k included), 0 for a pass with none.
+    boxes (K, 7), scores (K,), labels (K,), pass_index (K,) in [0, n_passes), keep (D,) -> (D,) float32."""
+    b, passes = _checked_passes(boxes, scores, labels, pass_index, keep, iou_threshold, n_passes)
     out = np.empty(len(keep), np.float64)
-    _mean_pass_scores_kernel(b, scores.astype(np.float64), labels.astype(np.int64), passes.astype(np.int64),
+    _mean_pass_scores_kernel(b, scores.astype(np.float64), labels.astype(np.int64), passes,
                              keep.astype(np.int64), float(iou_threshold), int(n_passes), _SIGN_X, _SIGN_Y, out)
     return out.astype(np.float32)
+
+
+def fused_boxes_and_mean_pass_scores(boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray,
+                                     pass_index: np.ndarray, keep: np.ndarray, iou_threshold: float,
+                                     n_passes: int = N_PASSES) -> tuple[np.ndarray, np.ndarray]:
+    """(box_fusion.fuse_suppressed(...), mean_pass_scores(...)) of the same arguments, from one loop
+    over the kept boxes' clusters: both take the same members, so their IoUs are computed once.
+    -> ((D, 7) float32 fused boxes, (D,) float32 scores)."""
+    b, passes = _checked_passes(boxes, scores, labels, pass_index, keep, iou_threshold, n_passes)
+    if (scores < 0).any():  # they are fusion weights
+        raise AgoppError(f"scores row {int(np.argmax(scores < 0))} is not a finite score >= 0")
+    out_boxes = np.empty((len(keep), 7))
+    out_scores = np.empty(len(keep), np.float64)
+    if len(keep):
+        _fuse_and_mean_pass_scores_kernel(b, scores.astype(np.float64), labels.astype(np.int64), passes,
+                                          keep.astype(np.int64), float(iou_threshold), int(n_passes), _SIGN_X,
+                                          _SIGN_Y, out_boxes, out_scores)
+    return out_boxes.astype(np.float32), out_scores.astype(np.float32)

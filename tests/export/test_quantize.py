@@ -79,3 +79,71 @@ def test_head_output_convolutions_stay_fp32_unless_asked(tmp_path, tiny_config, 
     # the backbone's convolutions are quantized either way
     body = [n for n in graph.node if n.op_type == "Conv" and n not in heads]
     assert body and all(made_by[n.input[1]].op_type == "DequantizeLinear" for n in body)
+
+
+@pytest.mark.parametrize("quantize_upsampling", [False, True])
+def test_transposed_up_branches_stay_fp32_unless_asked(tmp_path, tiny_config, quantize_upsampling):
+    """PointPillars' up branches (ConvTranspose + ReLU) and the Concat joining them: fp32 weights and
+    float inputs by default (onnxruntime has no int8 ConvTranspose); Q/DQ around them when asked."""
+    import dataclasses
+
+    import onnx
+
+    from agopp.export.quantize import upsampling_node_names
+
+    cfg = dataclasses.replace(tiny_config, network=dataclasses.replace(tiny_config.network, variant="pointpillars"))
+    ground_dataset(tmp_path / "data")
+    out = tmp_path / "model"
+    export_fp32(spread_model(cfg), cfg, out)
+    fp32_graph = onnx.load(str(out / "backbone_head.onnx")).graph
+    names = upsampling_node_names(out / "backbone_head.onnx")
+    ops = sorted(n.op_type for n in fp32_graph.node if n.name in names)
+    # two transposed branches (strides 2 and 4), each with its BN and ReLU, and the one Concat
+    assert ops == ["BatchNormalization", "BatchNormalization", "Concat", "ConvTranspose", "ConvTranspose",
+                   "Relu", "Relu"]
+    quantize_model_dir(out, cfg, tmp_path / "data", "train", 4, quantize_upsampling=quantize_upsampling)
+    graph = onnx.load(str(out / "backbone_head.int8.onnx")).graph
+    made_by = {o: n for n in graph.node for o in n.output}
+    initializers = {i.name for i in graph.initializer}
+    deconvs = [n for n in graph.node if n.op_type == "ConvTranspose"]
+    concat = [n for n in graph.node if n.op_type == "Concat"]
+    assert len(deconvs) == 2 and len(concat) == 1
+    for node in deconvs:
+        weight = node.input[1]
+        if quantize_upsampling:
+            assert made_by[weight].op_type == "DequantizeLinear"
+        else:
+            assert weight in initializers and weight not in made_by
+    # the Concat's inputs: dequantized int8 tensors when quantized; fp32 ReLU outputs of the transposed
+    # branches (and one dequantized stride-1 branch, a quantized 1x1 conv) when not
+    writers = sorted(made_by[i].op_type for i in concat[0].input)
+    if quantize_upsampling:
+        assert writers == ["DequantizeLinear"] * 3
+    else:
+        assert writers == ["DequantizeLinear", "Relu", "Relu"]
+    # the down blocks are quantized either way
+    body = [n for n in graph.node if n.op_type == "Conv" and n.name.startswith("/blocks")]
+    assert body and all(made_by[n.input[1]].op_type == "DequantizeLinear" for n in body)
+    # and the int8 graph still agrees with fp32 on the class map
+    fp32, int8 = Detector(out, "fp32"), Detector(out, "int8")
+    frame = synthetic_ground_frame(96, 64)
+    pillars = fp32.pillars_of(fp32.points_of(frame))
+    pseudo = fp32.pseudo_image(fp32.pillar_vectors(pillars), pillars).copy()
+    assert np.corrcoef(int8.head_maps(pseudo).cls.ravel(), fp32.head_maps(pseudo).cls.ravel())[0, 1] > 0.99
+
+
+def test_upsampling_names_need_a_concat(tmp_path):
+    import onnx
+    from onnx import TensorProto, helper
+
+    from agopp.export.quantize import upsampling_node_names
+    from agopp.runtime.errors import AgoppError
+
+    w = helper.make_tensor("w", TensorProto.FLOAT, [2, 2, 2, 2], [0.1] * 16)
+    node = helper.make_node("ConvTranspose", ["x", "w"], ["y"], name="up", strides=[2, 2])
+    graph = helper.make_graph([node], "g", [helper.make_tensor_value_info("x", TensorProto.FLOAT, [1, 2, 4, 4])],
+                              [helper.make_tensor_value_info("y", TensorProto.FLOAT, [1, 2, 8, 8])], [w])
+    path = tmp_path / "g.onnx"
+    onnx.save(helper.make_model(graph), str(path))
+    with pytest.raises(AgoppError, match="reach no Concat"):
+        upsampling_node_names(path)

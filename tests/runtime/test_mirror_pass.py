@@ -10,8 +10,10 @@ import pytest
 from agopp.runtime.decode import Candidates
 from agopp.runtime.errors import AgoppError
 from agopp.runtime.geometry import box_corners
-from agopp.runtime.mirror_pass import join_passes, mean_pass_scores, mirror_points_y, unmirror_boxes
+from agopp.runtime.mirror_pass import (fused_boxes_and_mean_pass_scores, join_passes, mean_pass_scores, mirror_points_y,
+                                       unmirror_boxes)
 from agopp.runtime.nms import rotated_nms
+from reference import box_fusion as ref_fusion
 from reference import iou as ref_iou
 
 
@@ -121,6 +123,43 @@ def test_mean_pass_scores_match_the_reference(seed):
     keep = rotated_nms(boxes, scores, labels, 0.2, 100, 100)
     want = reference_mean_pass_scores(boxes.astype(np.float64), scores, labels, passes, keep, 0.5)
     np.testing.assert_allclose(mean_pass_scores(boxes, scores, labels, passes, keep, 0.5), want, rtol=1e-6)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_one_loop_fusion_and_pass_scores_match_the_references(seed):
+    """The mirror pass's post-NMS step computes each cluster once for both results: the fused boxes
+    must be the reference fusion's and the scores the reference mean-pass scores, at every threshold."""
+    rng = np.random.default_rng(100 + seed)
+    rows, labels = [], []
+    for _ in range(10):
+        centre = np.array([rng.uniform(0, 6), rng.uniform(-4, 4), 0.0, *rng.uniform(0.3, 1.5, 3),
+                           rng.uniform(-math.pi, math.pi)])
+        label = int(rng.integers(0, 2))
+        for _ in range(int(rng.integers(1, 7))):
+            b = centre + rng.normal(0, [0.1, 0.1, 0.05, 0.1, 0.1, 0.05, 0.2])
+            if rng.random() < 0.3:  # the same box a quarter turn on, sides swapped
+                b[6] += math.pi / 2
+                b[3], b[4] = b[4], b[3]
+            rows.append(b)
+            labels.append(label)
+    boxes = np.array(rows, np.float32)
+    boxes[:, 6] = (boxes[:, 6] + math.pi) % (2 * math.pi) - math.pi
+    boxes[:, 3:6] = np.abs(boxes[:, 3:6])
+    scores = rng.uniform(0.1, 1.0, len(boxes)).astype(np.float32)
+    labels = np.array(labels, np.int32)
+    passes = rng.integers(0, 2, len(boxes))
+    keep = rotated_nms(boxes, scores, labels, 0.2, 100, 100)
+    for threshold in (0.0, 0.3, 0.5, 0.8):
+        fused, mean = fused_boxes_and_mean_pass_scores(boxes, scores, labels, passes, keep, threshold)
+        assert fused.dtype == mean.dtype == np.float32 and fused.shape == (len(keep), 7)
+        np.testing.assert_allclose(fused, np.array(ref_fusion.fuse_suppressed(boxes, scores, labels, keep, threshold)),
+                                   atol=2e-5)
+        np.testing.assert_allclose(mean, reference_mean_pass_scores(boxes.astype(np.float64), scores, labels, passes,
+                                                                    keep, threshold), rtol=1e-6)
+    with pytest.raises(AgoppError, match="not a finite score >= 0"):
+        fused_boxes_and_mean_pass_scores(boxes, -scores, labels, passes, keep, 0.5)
+    empty = fused_boxes_and_mean_pass_scores(boxes, scores, labels, passes, np.zeros(0, np.int64), 0.5)
+    assert empty[0].shape == (0, 7) and empty[1].shape == (0,)
 
 
 def test_mean_pass_scores_refuses_bad_input():
