@@ -8,7 +8,7 @@ Depth frames are read into memory first; each detector gets warm-up frames, then
 frame's wall time (depth in memory -> detections out) and its stage times are kept.
 Hz is 1000 / the median frame time; latency p50/p95 are over the same frames. "fp32" and "int8" run
 the model as its config says (post.mirror_pass: whether the network makes a second pass over the
-mirrored cloud, runtime/mirror_pass.py; off in the shipped model); --mirror-pass also times each precision with the
+mirrored cloud, runtime/mirror_pass.py; on in the shipped model); --mirror-pass also times each precision with the
 mirror pass on ("fp32 mirror pass", "int8 mirror pass"), --one-pass with it off ("fp32 one pass", ...);
 "mirror_pass" says per setup whether it ran. The baseline runs one pass, so its ratio is taken
 against the default precision's one-pass setup. The PFN runs in numba (runtime/pillar_net.py;

@@ -73,7 +73,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="keep the boxes NMS kept (skip fusing each with the candidates it suppressed)")
     p.add_argument("--mirror-pass", action=argparse.BooleanOptionalAction, default=None,
                    help="also run the network on the cloud mirrored left-right and join both passes' boxes "
-                        "(about 2x the frame time; default: the model's post.mirror_pass)")
+                        "(about 1.7x the frame time; default: the model's post.mirror_pass, on in the shipped model)")
     p.add_argument("--loop", action="store_true", help="replay again from the start when the source ends")
     p.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
     p.add_argument("--jsonl", metavar="FILE", help="write one JSON line per frame")

@@ -28,7 +28,7 @@ from .decode import Candidates, DecodeBuffers, decode, kept_boxes_and_scores
 from .errors import AgoppError
 from .frames import DepthFrame
 from .geometry import Intrinsics, Mount
-from .mirror_pass import join_passes, mean_pass_scores, mirror_points_y
+from .mirror_pass import join_passes, mirror_points_y
 from .nms import rotated_nms
 from .pillar_net import fast_pfn, is_y_symmetric, mirror_cells, pillar_vectors, pillar_vectors_and_mirrored
 from .pillars import PillarBuffers, pillarize, scatter
@@ -194,8 +194,8 @@ class Detector:
         pothole_heights_from_points(boxes, np.zeros(2, np.int32), np.zeros((8, 4), np.float32), 0,
                                     ring_buffer=self._ring_z)
         if self.mirror_pass:
-            mean_pass_scores(boxes, np.array([0.9, 0.8], np.float32), np.zeros(2, np.int32), np.arange(2),
-                             np.zeros(1, np.int64), 0.5)
+            kept_boxes_and_scores(boxes, np.array([0.9, 0.8], np.float32), np.zeros(2, np.int32), np.arange(2),
+                                  np.zeros(1, np.int64), 0.5, self.box_fusion)
         self.timer.reset()
 
 

@@ -11,8 +11,8 @@ On a grid symmetric in y the mirrored cloud's pillars are the first pass's (cell
 the y features negated), so the detector reuses them and the numba PFN gives both passes' vectors
 in one loop (runtime/pillar_net.py); the second pass then costs a scatter, the backbone, a decode
 and twice the candidates in NMS and fusion (README, Results). Elsewhere the mirrored cloud
-(`mirror_points_y`) is pillarized and run through the PFN again. Off unless `post.mirror_pass` or
-`--mirror-pass` asks for it.
+(`mirror_points_y`) is pillarized and run through the PFN again. It runs when `post.mirror_pass`
+(on in the shipped model) or `--mirror-pass` asks for it; `--no-mirror-pass` gives one pass.
 """
 
 from __future__ import annotations

@@ -18,13 +18,16 @@ def test_shipped_model_is_its_config_in_both_precisions():
     for precision in ("fp32", "int8"):
         assert ModelSessions.open(DEFAULT_MODEL_DIR, precision).config == shipped
     assert ModelConfig.from_dict(json.loads((DEFAULT_MODEL_DIR / "model.json").read_text())) == shipped
-    # the ablation's common config, with the variant chosen and the image input switched off
+    # the ablation's common config, with the variant chosen, the image input switched off and the
+    # mirror pass on by default
     release = load_config(ROOT / "configs" / "release.json").to_dict()
     chosen = shipped.to_dict()
     assert chosen["network"].pop("variant") in ("pointpillars", "pointpillars+eca", "pointpillars+eucb", "ago")
     assert chosen["network"].pop("use_intensity") is False
+    assert chosen["post"].pop("mirror_pass") is True
     release["network"].pop("variant")
     release["network"].pop("use_intensity")
+    release["post"].pop("mirror_pass")
     assert chosen == release
     assert default_precision(DEFAULT_MODEL_DIR) == "int8"
     size = sum(p.stat().st_size for d in (DEFAULT_MODEL_DIR, SAMPLE_DIR) for p in d.rglob("*") if p.is_file())
