@@ -397,6 +397,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mirror-pass", action=argparse.BooleanOptionalAction, default=None,
                    help="--model: also run the network on the mirrored cloud and join both passes' boxes "
                         "(default: the model's post.mirror_pass)")
+    p.add_argument("--bootstrap", type=int, default=0, metavar="N",
+                   help="also give the mAP's 95 %% interval over N draws of the split's frames with replacement "
+                        "(JSON key mAP_interval; e.g. 200)")
+    p.add_argument("--bootstrap-seed", type=int, default=0, metavar="S", help="seed of the draws (default 0)")
     p.add_argument("--json", metavar="OUT", help="write the figures as JSON to OUT ('-': stdout, table to stderr)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
@@ -411,22 +415,31 @@ def main(argv: Sequence[str] | None = None) -> int:
                             ("--mirror-pass", args.mirror_pass is not None)):
             if given and args.model is None:
                 raise AgoppError(f"{flag} applies to --model only (prediction files are scored as they are)")
+        if args.bootstrap and args.bootstrap < 2:
+            raise AgoppError(f"--bootstrap needs at least 2 draws, got {args.bootstrap}")
         if args.model is not None:
-            from .predict import evaluate_checkpoint  # torch only here: the scorer itself stays numpy
+            from .predict import load_gt_frames, predict_split  # torch only here: the scorer itself stays numpy
 
-            result = evaluate_checkpoint(args.model, args.data, args.split, device=args.device,
-                                         progress=not args.no_progress,
-                                         pothole_heights=False if args.raw_heights else None,
-                                         box_fusion=False if args.no_box_fusion else None,
-                                         mirror_pass=args.mirror_pass)
+            preds = predict_split(args.model, args.data, args.split, device=args.device, progress=not args.no_progress,
+                                  pothole_heights=False if args.raw_heights else None,
+                                  box_fusion=False if args.no_box_fusion else None, mirror_pass=args.mirror_pass)
+            gts = load_gt_frames(args.data, [p.frame_id for p in preds], not args.no_progress)
         else:
-            result = evaluate_dataset(args.data, args.split, args.pred, progress=not args.no_progress)
-        text = json.dumps(result.to_json_dict(), indent=2) + "\n"
+            gts, preds = load_split(args.data, args.split, args.pred, progress=not args.no_progress)
+        result = score_frames(gts, preds)
+        figures, table = result.to_json_dict(), result.format_table()
+        if args.bootstrap:
+            from .eval_bootstrap import bootstrap_map
+
+            interval = bootstrap_map(gts, preds, args.bootstrap, args.bootstrap_seed, progress=not args.no_progress)
+            figures["mAP_interval"] = interval.to_json_dict()
+            table += "\n" + interval.format_line()
+        text = json.dumps(figures, indent=2) + "\n"
         if args.json == "-":
-            print(result.format_table(), file=sys.stderr)
+            print(table, file=sys.stderr)
             sys.stdout.write(text)
         else:
-            print(result.format_table())
+            print(table)
             if args.json:
                 write_text_atomic(args.json, text)
     except AgoppError as e:

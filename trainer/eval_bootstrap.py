@@ -1,0 +1,95 @@
+"""How much of a mAP is the draw of frames: a bootstrap over a split's frames (numpy, no torch).
+
+A split's mAP is one sample of frames. Drawing the frames again with replacement, as many as
+the split has, and scoring each draw exactly as `evaluate.score_frames` does, gives the spread a
+figure would have on another split of the same kind; its percentile interval says whether two
+figures, or a figure and a target, can be told apart on this many frames (Efron's percentile
+bootstrap, frames as the unit because a frame's boxes are not independent of each other).
+
+The IoU matrices are computed once per frame and class; a draw only re-pools them, so N draws
+cost N times KITTI's matching, not N times the IoUs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from agopp.runtime.config import CLASS_NAMES
+from agopp.runtime.errors import AgoppError
+
+from .evaluate import METRICS, FrameBoxes, _IOU_FUNCTIONS, _iou, _select, class_ap_r40, score_frames
+
+
+@dataclass(frozen=True)
+class BootstrapInterval:
+    """The headline mAP (3D AP@0.5 averaged over the classes) of the split as scored, and its
+    percentile interval over `resamples` draws of the frames."""
+
+    mAP: float
+    low: float
+    high: float
+    level: float
+    resamples: int
+    seed: int
+    samples: np.ndarray  # (resamples,) the draws' mAPs
+
+    def to_json_dict(self) -> dict:
+        return {"mAP": round(self.mAP, 2), "low": round(self.low, 2), "high": round(self.high, 2),
+                "level": self.level, "resamples": self.resamples, "seed": self.seed, "unit": "frame"}
+
+    def format_line(self) -> str:
+        return (f"mAP {self.mAP:.2f}: {100 * self.level:g} % interval over frames {self.low:.2f} to {self.high:.2f} "
+                f"({self.resamples} draws of the frames with replacement, seed {self.seed})")
+
+
+def _per_frame_headline(gt_frames: Sequence[FrameBoxes], pred_frames: Sequence[FrameBoxes], name: str):
+    """For one class, per frame: (IoU matrix of the headline metric, detection scores, GT ignored)."""
+    _, kind, _ = METRICS[0]
+    fn = _IOU_FUNCTIONS[kind]
+    out = []
+    for gt, pred in zip(gt_frames, pred_frames):
+        gi, di = _select(gt, name), _select(pred, name)
+        ignored = np.zeros(len(gi), bool) if gt.ignored is None else gt.ignored[gi]
+        out.append((_iou(fn, gt.boxes[gi], pred.boxes[di]), pred.scores[di], ignored))
+    return out
+
+
+def resampled_map(per_class: dict, indices: np.ndarray) -> float:
+    """The headline mAP of the frames at `indices` (repeats allowed), from per-frame matrices."""
+    _, _, threshold = METRICS[0]
+    aps = []
+    for frames in per_class.values():
+        chosen = [frames[i] for i in indices]
+        aps.append(class_ap_r40([c[0] for c in chosen], [c[1] for c in chosen], [c[2] for c in chosen], threshold))
+    return float(np.mean(aps))
+
+
+def bootstrap_map(gt_frames: Sequence[FrameBoxes], pred_frames: Sequence[FrameBoxes], resamples: int = 200,
+                  seed: int = 0, level: float = 0.95, class_names: Sequence[str] = CLASS_NAMES,
+                  progress: bool = False) -> BootstrapInterval:
+    """The split's headline mAP and its `level` percentile interval over `resamples` draws of the
+    frames with replacement (numpy's default_rng(seed): the same seed, the same draws)."""
+    if isinstance(resamples, bool) or not isinstance(resamples, (int, np.integer)) or resamples < 2:
+        raise AgoppError(f"the bootstrap needs at least 2 draws, got {resamples!r}")
+    if not 0.0 < level < 1.0:
+        raise AgoppError(f"the interval's level must lie in (0, 1), got {level!r}")
+    if len(gt_frames) == 0:
+        raise AgoppError("no frames to draw from")
+    point = score_frames(gt_frames, pred_frames, class_names).mAP  # also checks that the frames pair up
+    per_class = {name: _per_frame_headline(gt_frames, pred_frames, name) for name in class_names}
+    rng = np.random.default_rng(seed)
+    n = len(gt_frames)
+    draws = range(int(resamples))
+    if progress:
+        import sys
+
+        from tqdm import tqdm
+
+        draws = tqdm(draws, desc="bootstrap", unit="draw", file=sys.stderr)
+    samples = np.array([resampled_map(per_class, rng.integers(0, n, n)) for _ in draws])
+    tail = 100 * (1 - level) / 2
+    low, high = np.percentile(samples, [tail, 100 - tail])
+    return BootstrapInterval(point, float(low), float(high), float(level), int(resamples), int(seed), samples)
