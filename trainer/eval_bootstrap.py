@@ -7,7 +7,9 @@ figures, or a figure and a target, can be told apart on this many frames (Efron'
 bootstrap, frames as the unit because a frame's boxes are not independent of each other).
 
 The IoU matrices are computed once per frame and class; a draw only re-pools them, so N draws
-cost N times KITTI's matching, not N times the IoUs.
+cost N times KITTI's matching, not N times the IoUs. `bootstrap_map_difference` draws the same
+frames for two sets of predictions of one split (paired), so the interval of their difference
+leaves out what the frames share, which two separate intervals would count twice.
 """
 
 from __future__ import annotations
@@ -45,6 +47,30 @@ class BootstrapInterval:
                 f"({self.resamples} draws of the frames with replacement, seed {self.seed})")
 
 
+@dataclass(frozen=True)
+class BootstrapDifference:
+    """mAP(a) - mAP(b) on the split as scored, and its percentile interval over draws of the frames,
+    the same draws for both."""
+
+    difference: float
+    low: float
+    high: float
+    level: float
+    resamples: int
+    seed: int
+    share_above_zero: float  # of the draws whose difference is > 0
+
+    def to_json_dict(self) -> dict:
+        return {"difference": round(self.difference, 2), "low": round(self.low, 2), "high": round(self.high, 2),
+                "share_above_zero": round(self.share_above_zero, 3), "level": self.level,
+                "resamples": self.resamples, "seed": self.seed, "unit": "frame"}
+
+    def format_line(self) -> str:
+        return (f"mAP difference {self.difference:+.2f}: {100 * self.level:g} % interval over frames "
+                f"{self.low:+.2f} to {self.high:+.2f}, above 0 in {100 * self.share_above_zero:.0f} % of "
+                f"{self.resamples} paired draws (seed {self.seed})")
+
+
 def _per_frame_headline(gt_frames: Sequence[FrameBoxes], pred_frames: Sequence[FrameBoxes], name: str):
     """For one class, per frame: (IoU matrix of the headline metric, detection scores, GT ignored)."""
     _, kind, _ = METRICS[0]
@@ -67,21 +93,16 @@ def resampled_map(per_class: dict, indices: np.ndarray) -> float:
     return float(np.mean(aps))
 
 
-def bootstrap_map(gt_frames: Sequence[FrameBoxes], pred_frames: Sequence[FrameBoxes], resamples: int = 200,
-                  seed: int = 0, level: float = 0.95, class_names: Sequence[str] = CLASS_NAMES,
-                  progress: bool = False) -> BootstrapInterval:
-    """The split's headline mAP and its `level` percentile interval over `resamples` draws of the
-    frames with replacement (numpy's default_rng(seed): the same seed, the same draws)."""
+def _check_draws(resamples, level, gt_frames):
     if isinstance(resamples, bool) or not isinstance(resamples, (int, np.integer)) or resamples < 2:
         raise AgoppError(f"the bootstrap needs at least 2 draws, got {resamples!r}")
     if not 0.0 < level < 1.0:
         raise AgoppError(f"the interval's level must lie in (0, 1), got {level!r}")
     if len(gt_frames) == 0:
         raise AgoppError("no frames to draw from")
-    point = score_frames(gt_frames, pred_frames, class_names).mAP  # also checks that the frames pair up
-    per_class = {name: _per_frame_headline(gt_frames, pred_frames, name) for name in class_names}
-    rng = np.random.default_rng(seed)
-    n = len(gt_frames)
+
+
+def _draws(rng, n_frames: int, resamples: int, progress: bool):
     draws = range(int(resamples))
     if progress:
         import sys
@@ -89,7 +110,38 @@ def bootstrap_map(gt_frames: Sequence[FrameBoxes], pred_frames: Sequence[FrameBo
         from tqdm import tqdm
 
         draws = tqdm(draws, desc="bootstrap", unit="draw", file=sys.stderr)
-    samples = np.array([resampled_map(per_class, rng.integers(0, n, n)) for _ in draws])
+    for _ in draws:
+        yield rng.integers(0, n_frames, n_frames)
+
+
+def bootstrap_map(gt_frames: Sequence[FrameBoxes], pred_frames: Sequence[FrameBoxes], resamples: int = 200,
+                  seed: int = 0, level: float = 0.95, class_names: Sequence[str] = CLASS_NAMES,
+                  progress: bool = False) -> BootstrapInterval:
+    """The split's headline mAP and its `level` percentile interval over `resamples` draws of the
+    frames with replacement (numpy's default_rng(seed): the same seed, the same draws)."""
+    _check_draws(resamples, level, gt_frames)
+    point = score_frames(gt_frames, pred_frames, class_names).mAP  # also checks that the frames pair up
+    per_class = {name: _per_frame_headline(gt_frames, pred_frames, name) for name in class_names}
+    rng = np.random.default_rng(seed)
+    samples = np.array([resampled_map(per_class, idx) for idx in _draws(rng, len(gt_frames), resamples, progress)])
     tail = 100 * (1 - level) / 2
     low, high = np.percentile(samples, [tail, 100 - tail])
     return BootstrapInterval(point, float(low), float(high), float(level), int(resamples), int(seed), samples)
+
+
+def bootstrap_map_difference(gt_frames: Sequence[FrameBoxes], pred_a: Sequence[FrameBoxes],
+                             pred_b: Sequence[FrameBoxes], resamples: int = 200, seed: int = 0, level: float = 0.95,
+                             class_names: Sequence[str] = CLASS_NAMES, progress: bool = False) -> BootstrapDifference:
+    """mAP(pred_a) - mAP(pred_b) on the same ground truth, and its `level` percentile interval over
+    `resamples` draws of the frames, each draw scoring both on the same frames."""
+    _check_draws(resamples, level, gt_frames)
+    point = score_frames(gt_frames, pred_a, class_names).mAP - score_frames(gt_frames, pred_b, class_names).mAP
+    per_a = {name: _per_frame_headline(gt_frames, pred_a, name) for name in class_names}
+    per_b = {name: _per_frame_headline(gt_frames, pred_b, name) for name in class_names}
+    rng = np.random.default_rng(seed)
+    diffs = np.array([resampled_map(per_a, idx) - resampled_map(per_b, idx)
+                      for idx in _draws(rng, len(gt_frames), resamples, progress)])
+    tail = 100 * (1 - level) / 2
+    low, high = np.percentile(diffs, [tail, 100 - tail])
+    return BootstrapDifference(float(point), float(low), float(high), float(level), int(resamples), int(seed),
+                               float(np.mean(diffs > 0)))

@@ -401,6 +401,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also give the mAP's 95 %% interval over N draws of the split's frames with replacement "
                         "(JSON key mAP_interval; e.g. 200)")
     p.add_argument("--bootstrap-seed", type=int, default=0, metavar="S", help="seed of the draws (default 0)")
+    p.add_argument("--compare-pred", type=Path, metavar="DIR2",
+                   help="with --pred and --bootstrap: also the interval of mAP(--pred) - mAP(DIR2) over the same "
+                        "draws (JSON key mAP_difference)")
     p.add_argument("--json", metavar="OUT", help="write the figures as JSON to OUT ('-': stdout, table to stderr)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
@@ -417,6 +420,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                 raise AgoppError(f"{flag} applies to --model only (prediction files are scored as they are)")
         if args.bootstrap and args.bootstrap < 2:
             raise AgoppError(f"--bootstrap needs at least 2 draws, got {args.bootstrap}")
+        if args.compare_pred is not None and (args.pred is None or not args.bootstrap):
+            raise AgoppError("--compare-pred needs --pred DIR and --bootstrap N (it compares two prediction folders "
+                             "over the same draws; agopp-run --kitti-out writes a model's)")
         if args.model is not None:
             from .predict import load_gt_frames, predict_split  # torch only here: the scorer itself stays numpy
 
@@ -434,6 +440,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             interval = bootstrap_map(gts, preds, args.bootstrap, args.bootstrap_seed, progress=not args.no_progress)
             figures["mAP_interval"] = interval.to_json_dict()
             table += "\n" + interval.format_line()
+        if args.compare_pred is not None:
+            from .eval_bootstrap import bootstrap_map_difference
+
+            _, other = load_split(args.data, args.split, args.compare_pred, progress=not args.no_progress)
+            diff = bootstrap_map_difference(gts, preds, other, args.bootstrap, args.bootstrap_seed,
+                                            progress=not args.no_progress)
+            figures["mAP_difference"] = {**diff.to_json_dict(), "against": str(args.compare_pred)}
+            table += "\n" + diff.format_line() + f" (--pred minus {args.compare_pred})"
         text = json.dumps(figures, indent=2) + "\n"
         if args.json == "-":
             print(table, file=sys.stderr)

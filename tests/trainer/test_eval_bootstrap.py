@@ -7,7 +7,7 @@ import pytest
 
 from agopp.runtime.errors import AgoppError
 from agopp.trainer import evaluate as ev
-from agopp.trainer.eval_bootstrap import _per_frame_headline, bootstrap_map, resampled_map
+from agopp.trainer.eval_bootstrap import _per_frame_headline, bootstrap_map, bootstrap_map_difference, resampled_map
 from agopp.trainer.evaluate import FrameBoxes, score_frames
 
 from test_evaluate import write_dataset
@@ -74,6 +74,22 @@ def test_identical_frames_leave_no_spread():
     assert r.low == pytest.approx(r.mAP) and r.high == pytest.approx(r.mAP)
 
 
+def test_paired_difference_scores_both_on_the_same_draws():
+    gts, preds = varied_frames()
+    worse = [FrameBoxes(p.frame_id, p.boxes + np.array([0.06, -0.04, 0.02, 0, 0, 0, 0.2]), p.types, scores=p.scores)
+             for p in preds]
+    d = bootstrap_map_difference(gts, preds, worse, resamples=40, seed=7)
+    assert d.difference == pytest.approx(score_frames(gts, preds).mAP - score_frames(gts, worse).mAP)
+    # the draws are bootstrap_map's for the same seed, so each difference is the two draws' mAPs apart
+    a = bootstrap_map(gts, preds, resamples=40, seed=7).samples
+    b = bootstrap_map(gts, worse, resamples=40, seed=7).samples
+    assert (d.low, d.high) == pytest.approx(tuple(np.percentile(a - b, [2.5, 97.5])))
+    assert d.share_above_zero == pytest.approx(np.mean(a - b > 0))
+    assert d.difference > 0 and d.low > 0  # shifted boxes are worse on every draw here
+    same = bootstrap_map_difference(gts, preds, preds, resamples=10)
+    assert (same.difference, same.low, same.high, same.share_above_zero) == (0.0, 0.0, 0.0, 0.0)
+
+
 def test_bad_arguments_are_refused():
     gts, preds = varied_frames(4)
     with pytest.raises(AgoppError, match="at least 2 draws"):
@@ -101,3 +117,10 @@ def test_cli_adds_the_interval_to_the_table_and_the_json(tmp_path, capsys):
     capsys.readouterr()
     assert ev.main(args + ["--bootstrap", "1"]) == 2
     assert "at least 2 draws" in capsys.readouterr().err
+    # the folder against itself: a difference of exactly 0 on every draw
+    assert ev.main(args + ["--json", str(out), "--bootstrap", "10", "--compare-pred", str(tmp_path / "pred")]) == 0
+    assert "mAP difference +0.00" in capsys.readouterr().out
+    diff = json.loads(out.read_text())["mAP_difference"]
+    assert diff["difference"] == diff["low"] == diff["high"] == 0.0 and diff["against"] == str(tmp_path / "pred")
+    assert ev.main(args + ["--compare-pred", str(tmp_path / "pred")]) == 2
+    assert "--compare-pred needs --pred DIR and --bootstrap N" in capsys.readouterr().err
