@@ -14,7 +14,7 @@ By default the up branches' transposed convolutions, and every node from them to
 that joins the branches, stay fp32 too (`upsampling_node_names`). onnxruntime has no int8
 ConvTranspose: quantized, each ran in fp32 between a Dequantize and a Quantize, and the Concat
 then dequantized all 192 channels of the joined map for the fp32 head. Left in fp32, the int8
-graph's onnxruntime time fell from about 3.1 to 2.2 ms a frame on this project's CPU (the
+graph's onnxruntime time fell from about 3.1 to 2.2 ms a pass on this project's CPU (the
 shipped model; README, Results), with val mAP level (int8 60.79 -> 61.26, seed 8080 59.85 -> 59.83).
 The EUCB variant has no transposed convolution, so its branches are quantized as before.
 """
