@@ -11,12 +11,15 @@ being symmetric under a half turn), the median BEV, vertical and 3D IoU, and wha
 the class's boxes reach 3D IoU 0.5 as predicted and with one group of errors removed (the
 prediction's centre x, y / size dx, dy / heading / z and dz replaced by the truth's): the group
 whose removal gains the most is what limits 3D AP@0.5. For potholes it also reports how much of
-each box's depth the cloud shows: (top - lowest point inside) / dz, by distance.
+each box's depth the cloud shows: (top - lowest point inside) / dz, by distance, and, where the
+dataset has the simulator's scene files (training/scene/ID.json), the same shares by the kind of
+hole: dry, filled with water, or with leaves (the scene object whose box is the label's).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import sys
 from pathlib import Path
@@ -100,12 +103,49 @@ def depth_seen(gt: np.ndarray, cloud: np.ndarray) -> np.ndarray:
     return seen
 
 
+POTHOLE_KINDS = ("dry", "water", "leaves")
+SCENE_MATCH_M = 0.02  # a scene object's box centre and its label's agree to the label's rounding
+
+
+def pothole_kinds(root: Path, frame_id: str, boxes: np.ndarray) -> list[str | None]:
+    """For each Pothole box (N, 7) of a frame: "water", "leaves" or "dry" from the simulator's
+    scene/ID.json (the Pothole object whose box centre is the box's), None without a scene file
+    or a matching object."""
+    path = Path(root) / "training" / "scene" / f"{frame_id}.json"
+    if not path.is_file():
+        return [None] * len(boxes)
+    objects = [o for o in json.loads(path.read_text()).get("objects", [])
+               if o.get("kind") == "Pothole" and o.get("box") is not None]
+    kinds: list[str | None] = []
+    for b in boxes:
+        near = [o for o in objects if math.hypot(o["box"][0] - b[0], o["box"][1] - b[1]) <= SCENE_MATCH_M]
+        if len(near) != 1:
+            kinds.append(None)
+        else:
+            o = near[0]
+            kinds.append("water" if o.get("has_water") else "leaves" if o.get("under_leaves") else "dry")
+    return kinds
+
+
+def kind_report(kinds: list, paired: np.ndarray, iou3d: np.ndarray, match_iou: float) -> dict:
+    """Per kind of hole: its boxes, the share paired (BEV IoU >= match_iou) and the share at 3D IoU >= 0.5."""
+    k = np.array(kinds, dtype=object)
+    out = {}
+    for name in POTHOLE_KINDS:
+        m = k == name
+        if m.any():
+            out[name] = {"gt": int(m.sum()), "paired": round(float(np.mean(paired[m] >= match_iou)), 4),
+                         "share_reaching_3d_iou_0.5": round(float(np.mean(iou3d[m] >= 0.5)), 4)}
+    return out
+
+
 def box_errors(root: Path, split: str, pred_dir: Path, min_score: float, match_iou: float,
                progress: bool = True) -> dict:
     from tqdm import tqdm
 
     per_class = {c: ([], [], []) for c in CLASS_NAMES}
     seen, distance = [], []
+    kinds, kind_bev, kind_iou3d = [], [], []
     for fid in tqdm(read_imageset(root, split), desc="frames", unit="frame", disable=not progress, file=sys.stderr):
         gt, calib, cloud = load_gt_frame_and_cloud(root, fid)
         pr = load_pred_frame(pred_dir, fid, calib)
@@ -123,6 +163,9 @@ def box_errors(root: Path, split: str, pred_dir: Path, min_score: float, match_i
             if c == "Pothole" and len(g):
                 seen.append(depth_seen(g, cloud))
                 distance.append(g[:, 0])
+                kinds += pothole_kinds(root, fid, g)
+                kind_bev.append(bev)
+                kind_iou3d.append(pairwise_iou3d(g, p[best]) if len(p) else np.zeros(len(g)))
     report = {"data": str(root), "split": split, "pred": str(pred_dir), "min_score": min_score,
               "match_iou": match_iou, "classes": {}}
     for c, (gs, ps, bevs) in per_class.items():
@@ -139,6 +182,8 @@ def box_errors(root: Path, split: str, pred_dir: Path, min_score: float, match_i
                              "share_below_0.7": round(float(np.mean(s[m] < 0.7)), 3)})
         report["pothole_depth_seen"] = {"median": round(float(np.median(s)), 3),
                                         "share_below_0.7": round(float(np.mean(s < 0.7)), 3), "by_distance": bins}
+    if any(k is not None for k in kinds):
+        report["pothole_by_kind"] = kind_report(kinds, np.concatenate(kind_bev), np.concatenate(kind_iou3d), match_iou)
     return report
 
 

@@ -234,6 +234,25 @@ def test_box_errors_finds_a_known_vertical_shift(tmp_path):
     assert share["z, dz exact"] == 1.0 and share["heading, z, dz exact"] == 1.0
     assert share["heading exact"] == share["as predicted"]
     assert 0.0 < got["pothole_depth_seen"]["median"] <= 1.0
+    # by kind of hole, from the scene files: the label file lists the labelled Pothole objects in the
+    # scene's order, an independent way to the same kinds as box_errors' match by box centre
+    kinds, scored = [], []
+    for fid in ids:
+        g = load_gt_frame(SAMPLE, fid)[0]
+        pot = np.array([t == "Pothole" for t in g.types], bool)
+        scene = json.loads((Path(SAMPLE) / "training" / "scene" / f"{fid}.json").read_text())
+        objs = [o for o in scene["objects"] if o["kind"] == "Pothole" and o["labelled"]]
+        assert len(objs) == pot.sum()
+        keep = ~g.ignored[pot] & (g.boxes[pot, 0] <= 6.0)
+        kinds += [("water" if o["has_water"] else "leaves" if o["under_leaves"] else "dry")
+                  for o, k in zip(objs, keep) if k]
+        scored.append(g.boxes[pot][keep, 5])
+    kinds, h = np.array(kinds), np.concatenate(scored)
+    by_kind = got["pothole_by_kind"]
+    assert sum(v["gt"] for v in by_kind.values()) == len(h)
+    for name, v in by_kind.items():
+        assert v["gt"] == int((kinds == name).sum()) and v["paired"] == 1.0
+        assert v["share_reaching_3d_iou_0.5"] == pytest.approx(np.mean(h[kinds == name] >= 0.15), abs=1e-4)
 
 
 def test_eca_weights_are_the_sigmoid_of_the_channel_means_convolved(tiny_config):
