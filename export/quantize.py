@@ -92,8 +92,7 @@ def upsampling_node_names(path: Path) -> list[str]:
             continue
         for o in node.output:
             stack.extend(consumers.get(o, []))
-    kept = {n.name: n.op_type for n in graph.node if n.name in names}
-    if kept and "Concat" not in kept.values():
+    if names and "Concat" not in {n.op_type for n in graph.node if n.name in names}:
         raise AgoppError(f"{path}: its transposed convolutions reach no Concat; the up branches are not where expected")
     return names
 

@@ -66,26 +66,10 @@ def join_passes(first: "Candidates", mirrored: "Candidates") -> tuple[np.ndarray
 
 
 @njit(cache=True)
-def _mean_pass_scores_kernel(boxes, scores, labels, pass_index, keep, iou_threshold, n_passes, sign_x, sign_y,
-                             out):
-    off, radius, buf_in, buf_out = _pairwise_setup(boxes, sign_x, sign_y)
-    best = np.empty(n_passes)
-    for r in range(keep.shape[0]):
-        k = keep[r]
-        best[:] = 0.0
-        for j in range(boxes.shape[0]):
-            if not _is_member(boxes, labels, k, j, iou_threshold, off, radius, buf_in, buf_out):
-                continue
-            p = pass_index[j]
-            if scores[j] > best[p]:
-                best[p] = scores[j]
-        out[r] = best.sum() / n_passes
-
-
-@njit(cache=True)
 def _fuse_and_mean_pass_scores_kernel(boxes, scores, labels, pass_index, keep, iou_threshold, n_passes, sign_x,
                                       sign_y, out_boxes, out_scores):
-    """_fuse_kernel and _mean_pass_scores_kernel in one loop: a cluster's members are found once."""
+    """For each kept box: the fused box (box_fusion's sums) and the mean over the passes of the best
+    member score, from one loop over its cluster's members."""
     off, radius, buf_in, buf_out = _pairwise_setup(boxes, sign_x, sign_y)
     best = np.empty(n_passes)
     acc = np.empty(7)
@@ -122,10 +106,12 @@ def mean_pass_scores(boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray, 
     class whose BEV IoU with k is strictly above iou_threshold (k included), 0 for a pass with none.
     boxes (K, 7), scores (K,), labels (K,), pass_index (K,) in [0, n_passes), keep (D,) -> (D,) float32."""
     b, passes = _checked_passes(boxes, scores, labels, pass_index, keep, iou_threshold, n_passes)
-    out = np.empty(len(keep), np.float64)
-    _mean_pass_scores_kernel(b, scores.astype(np.float64), labels.astype(np.int64), passes,
-                             keep.astype(np.int64), float(iou_threshold), int(n_passes), _SIGN_X, _SIGN_Y, out)
-    return out.astype(np.float32)
+    out_scores = np.empty(len(keep), np.float64)
+    # the one cluster loop; the fused boxes it also writes are not wanted here
+    _fuse_and_mean_pass_scores_kernel(b, scores.astype(np.float64), labels.astype(np.int64), passes,
+                                      keep.astype(np.int64), float(iou_threshold), int(n_passes), _SIGN_X, _SIGN_Y,
+                                      np.empty((len(keep), 7)), out_scores)
+    return out_scores.astype(np.float32)
 
 
 def fused_boxes_and_mean_pass_scores(boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray,

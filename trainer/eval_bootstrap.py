@@ -6,7 +6,8 @@ figure would have on another split of the same kind; its percentile interval say
 figures, or a figure and a target, can be told apart on this many frames (Efron's percentile
 bootstrap, frames as the unit because a frame's boxes are not independent of each other).
 
-The IoU matrices are computed once per frame and class; a draw only re-pools them, so N draws
+The IoU matrices are computed once per frame and class (the split's own figure is the draw of
+every frame once, which is score_frames' mAP); a draw only re-pools them, so N draws
 cost N times KITTI's matching, not N times the IoUs. `bootstrap_map_difference` draws the same
 frames for two sets of predictions of one split (paired), so the interval of their difference
 leaves out what the frames share, which two separate intervals would count twice.
@@ -22,7 +23,7 @@ import numpy as np
 from agopp.runtime.config import CLASS_NAMES
 from agopp.runtime.errors import AgoppError
 
-from .evaluate import METRICS, FrameBoxes, _IOU_FUNCTIONS, _iou, _select, class_ap_r40, score_frames
+from .evaluate import METRICS, FrameBoxes, _IOU_FUNCTIONS, _iou, check_frame_pairs, class_ap_r40, class_frames
 
 
 @dataclass(frozen=True)
@@ -73,14 +74,9 @@ class BootstrapDifference:
 
 def _per_frame_headline(gt_frames: Sequence[FrameBoxes], pred_frames: Sequence[FrameBoxes], name: str):
     """For one class, per frame: (IoU matrix of the headline metric, detection scores, GT ignored)."""
-    _, kind, _ = METRICS[0]
-    fn = _IOU_FUNCTIONS[kind]
-    out = []
-    for gt, pred in zip(gt_frames, pred_frames):
-        gi, di = _select(gt, name), _select(pred, name)
-        ignored = np.zeros(len(gi), bool) if gt.ignored is None else gt.ignored[gi]
-        out.append((_iou(fn, gt.boxes[gi], pred.boxes[di]), pred.scores[di], ignored))
-    return out
+    fn = _IOU_FUNCTIONS[METRICS[0][1]]
+    gt_boxes, gt_ignored, det_boxes, det_scores = class_frames(gt_frames, pred_frames, name)
+    return [(_iou(fn, g, d), sc, ig) for g, ig, d, sc in zip(gt_boxes, gt_ignored, det_boxes, det_scores)]
 
 
 def resampled_map(per_class: dict, indices: np.ndarray) -> float:
@@ -93,7 +89,9 @@ def resampled_map(per_class: dict, indices: np.ndarray) -> float:
     return float(np.mean(aps))
 
 
-def _check_draws(resamples, level, gt_frames):
+def _check_draws(resamples, level, gt_frames, *pred_sets):
+    for preds in pred_sets:
+        check_frame_pairs(gt_frames, preds)
     if isinstance(resamples, bool) or not isinstance(resamples, (int, np.integer)) or resamples < 2:
         raise AgoppError(f"the bootstrap needs at least 2 draws, got {resamples!r}")
     if not 0.0 < level < 1.0:
@@ -114,19 +112,24 @@ def _draws(rng, n_frames: int, resamples: int, progress: bool):
         yield rng.integers(0, n_frames, n_frames)
 
 
+def _percentile_interval(samples: np.ndarray, level: float) -> tuple[float, float]:
+    tail = 100 * (1 - level) / 2
+    low, high = np.percentile(samples, [tail, 100 - tail])
+    return float(low), float(high)
+
+
 def bootstrap_map(gt_frames: Sequence[FrameBoxes], pred_frames: Sequence[FrameBoxes], resamples: int = 200,
                   seed: int = 0, level: float = 0.95, class_names: Sequence[str] = CLASS_NAMES,
                   progress: bool = False) -> BootstrapInterval:
     """The split's headline mAP and its `level` percentile interval over `resamples` draws of the
     frames with replacement (numpy's default_rng(seed): the same seed, the same draws)."""
-    _check_draws(resamples, level, gt_frames)
-    point = score_frames(gt_frames, pred_frames, class_names).mAP  # also checks that the frames pair up
+    _check_draws(resamples, level, gt_frames, pred_frames)
     per_class = {name: _per_frame_headline(gt_frames, pred_frames, name) for name in class_names}
+    point = resampled_map(per_class, np.arange(len(gt_frames)))  # every frame once: score_frames' mAP
     rng = np.random.default_rng(seed)
     samples = np.array([resampled_map(per_class, idx) for idx in _draws(rng, len(gt_frames), resamples, progress)])
-    tail = 100 * (1 - level) / 2
-    low, high = np.percentile(samples, [tail, 100 - tail])
-    return BootstrapInterval(point, float(low), float(high), float(level), int(resamples), int(seed), samples)
+    low, high = _percentile_interval(samples, level)
+    return BootstrapInterval(point, low, high, float(level), int(resamples), int(seed), samples)
 
 
 def bootstrap_map_difference(gt_frames: Sequence[FrameBoxes], pred_a: Sequence[FrameBoxes],
@@ -134,14 +137,14 @@ def bootstrap_map_difference(gt_frames: Sequence[FrameBoxes], pred_a: Sequence[F
                              class_names: Sequence[str] = CLASS_NAMES, progress: bool = False) -> BootstrapDifference:
     """mAP(pred_a) - mAP(pred_b) on the same ground truth, and its `level` percentile interval over
     `resamples` draws of the frames, each draw scoring both on the same frames."""
-    _check_draws(resamples, level, gt_frames)
-    point = score_frames(gt_frames, pred_a, class_names).mAP - score_frames(gt_frames, pred_b, class_names).mAP
+    _check_draws(resamples, level, gt_frames, pred_a, pred_b)
     per_a = {name: _per_frame_headline(gt_frames, pred_a, name) for name in class_names}
     per_b = {name: _per_frame_headline(gt_frames, pred_b, name) for name in class_names}
+    every = np.arange(len(gt_frames))
+    point = resampled_map(per_a, every) - resampled_map(per_b, every)
     rng = np.random.default_rng(seed)
     diffs = np.array([resampled_map(per_a, idx) - resampled_map(per_b, idx)
                       for idx in _draws(rng, len(gt_frames), resamples, progress)])
-    tail = 100 * (1 - level) / 2
-    low, high = np.percentile(diffs, [tail, 100 - tail])
-    return BootstrapDifference(float(point), float(low), float(high), float(level), int(resamples), int(seed),
+    low, high = _percentile_interval(diffs, level)
+    return BootstrapDifference(float(point), low, high, float(level), int(resamples), int(seed),
                                float(np.mean(diffs > 0)))

@@ -320,13 +320,8 @@ def _select(frame: FrameBoxes, class_name: str) -> np.ndarray:
     return np.flatnonzero(is_class & (frame.boxes[:, 0] <= MAX_X_M))
 
 
-def score_frames(gt_frames: Sequence[FrameBoxes], pred_frames: Sequence[FrameBoxes],
-                 class_names: Sequence[str] = CLASS_NAMES) -> EvalResult:
-    """Score predictions against ground truth, frame by frame (same order, same frame ids).
-
-    Rule 1 is applied here to both; rule 2 is the ground truth's `ignored`. Types other than
-    `class_names` are ignored entirely.
-    """
+def check_frame_pairs(gt_frames: Sequence[FrameBoxes], pred_frames: Sequence[FrameBoxes]) -> None:
+    """Ground truth and predictions must be the same frames in the same order, predictions with scores."""
     if len(gt_frames) != len(pred_frames):
         raise AgoppError(f"{len(gt_frames)} ground-truth frames but {len(pred_frames)} prediction frames")
     for gt, pred in zip(gt_frames, pred_frames):
@@ -334,15 +329,32 @@ def score_frames(gt_frames: Sequence[FrameBoxes], pred_frames: Sequence[FrameBox
             raise AgoppError(f"frame ids differ: ground truth {gt.frame_id!r}, predictions {pred.frame_id!r}")
         if pred.scores is None:
             raise AgoppError(f"frame {pred.frame_id}: predictions need scores")
+
+
+def class_frames(gt_frames: Sequence[FrameBoxes], pred_frames: Sequence[FrameBoxes], class_name: str):
+    """One class's boxes per frame after rule 1 -> four lists, one entry a frame: GT boxes (G, 7),
+    GT ignored (G,) bool, detection boxes (D, 7), detection scores (D,)."""
+    gt_boxes, gt_ignored, det_boxes, det_scores = [], [], [], []
+    for gt, pred in zip(gt_frames, pred_frames):
+        gi, di = _select(gt, class_name), _select(pred, class_name)
+        gt_boxes.append(gt.boxes[gi])
+        gt_ignored.append(np.zeros(len(gi), bool) if gt.ignored is None else gt.ignored[gi])
+        det_boxes.append(pred.boxes[di])
+        det_scores.append(pred.scores[di])
+    return gt_boxes, gt_ignored, det_boxes, det_scores
+
+
+def score_frames(gt_frames: Sequence[FrameBoxes], pred_frames: Sequence[FrameBoxes],
+                 class_names: Sequence[str] = CLASS_NAMES) -> EvalResult:
+    """Score predictions against ground truth, frame by frame (same order, same frame ids).
+
+    Rule 1 is applied here to both; rule 2 is the ground truth's `ignored`. Types other than
+    `class_names` are ignored entirely.
+    """
+    check_frame_pairs(gt_frames, pred_frames)
     classes = {}
     for name in class_names:
-        gt_boxes, gt_ignored, det_boxes, det_scores = [], [], [], []
-        for gt, pred in zip(gt_frames, pred_frames):
-            gi, di = _select(gt, name), _select(pred, name)
-            gt_boxes.append(gt.boxes[gi])
-            gt_ignored.append(np.zeros(len(gi), bool) if gt.ignored is None else gt.ignored[gi])
-            det_boxes.append(pred.boxes[di])
-            det_scores.append(pred.scores[di])
+        gt_boxes, gt_ignored, det_boxes, det_scores = class_frames(gt_frames, pred_frames, name)
         ious = {kind: [_iou(fn, g, d) for g, d in zip(gt_boxes, det_boxes)] for kind, fn in _IOU_FUNCTIONS.items()}
         ap = {key: class_ap_r40(ious[kind], det_scores, gt_ignored, thr) for key, kind, thr in METRICS}
         n_ignored = int(sum(np.count_nonzero(g) for g in gt_ignored))

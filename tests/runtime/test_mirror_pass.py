@@ -103,41 +103,18 @@ def reference_mean_pass_scores(boxes, scores, labels, passes, keep, iou_threshol
     return np.array(out)
 
 
-@pytest.mark.parametrize("seed", range(4))
-def test_mean_pass_scores_match_the_reference(seed):
-    rng = np.random.default_rng(seed)
+def joined_clusters(rng, n_objects, max_members, quarter_turn_share=None):
+    """Two passes' candidates around n_objects boxes (1..max_members each, pass drawn at random),
+    NMS's keep over them -> boxes, scores, labels, pass_index, keep. With quarter_turn_share, that
+    share of the members is the same box a quarter turn on, sides swapped."""
     rows, labels = [], []
-    for _ in range(8):
+    for _ in range(n_objects):
         centre = np.array([rng.uniform(0, 6), rng.uniform(-4, 4), 0.0, *rng.uniform(0.3, 1.5, 3),
                            rng.uniform(-math.pi, math.pi)])
         label = int(rng.integers(0, 2))
-        for _ in range(int(rng.integers(1, 6))):
-            rows.append(centre + rng.normal(0, [0.1, 0.1, 0.05, 0.1, 0.1, 0.05, 0.2]))
-            labels.append(label)
-    boxes = np.array(rows, np.float32)
-    boxes[:, 6] = (boxes[:, 6] + math.pi) % (2 * math.pi) - math.pi
-    boxes[:, 3:6] = np.abs(boxes[:, 3:6])
-    scores = rng.uniform(0.1, 1.0, len(boxes)).astype(np.float32)
-    labels = np.array(labels, np.int32)
-    passes = rng.integers(0, 2, len(boxes))
-    keep = rotated_nms(boxes, scores, labels, 0.2, 100, 100)
-    want = reference_mean_pass_scores(boxes.astype(np.float64), scores, labels, passes, keep, 0.5)
-    np.testing.assert_allclose(mean_pass_scores(boxes, scores, labels, passes, keep, 0.5), want, rtol=1e-6)
-
-
-@pytest.mark.parametrize("seed", range(4))
-def test_one_loop_fusion_and_pass_scores_match_the_references(seed):
-    """The mirror pass's post-NMS step computes each cluster once for both results: the fused boxes
-    must be the reference fusion's and the scores the reference mean-pass scores, at every threshold."""
-    rng = np.random.default_rng(100 + seed)
-    rows, labels = [], []
-    for _ in range(10):
-        centre = np.array([rng.uniform(0, 6), rng.uniform(-4, 4), 0.0, *rng.uniform(0.3, 1.5, 3),
-                           rng.uniform(-math.pi, math.pi)])
-        label = int(rng.integers(0, 2))
-        for _ in range(int(rng.integers(1, 7))):
+        for _ in range(int(rng.integers(1, max_members + 1))):
             b = centre + rng.normal(0, [0.1, 0.1, 0.05, 0.1, 0.1, 0.05, 0.2])
-            if rng.random() < 0.3:  # the same box a quarter turn on, sides swapped
+            if quarter_turn_share is not None and rng.random() < quarter_turn_share:
                 b[6] += math.pi / 2
                 b[3], b[4] = b[4], b[3]
             rows.append(b)
@@ -148,7 +125,22 @@ def test_one_loop_fusion_and_pass_scores_match_the_references(seed):
     scores = rng.uniform(0.1, 1.0, len(boxes)).astype(np.float32)
     labels = np.array(labels, np.int32)
     passes = rng.integers(0, 2, len(boxes))
-    keep = rotated_nms(boxes, scores, labels, 0.2, 100, 100)
+    return boxes, scores, labels, passes, rotated_nms(boxes, scores, labels, 0.2, 100, 100)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_mean_pass_scores_match_the_reference(seed):
+    boxes, scores, labels, passes, keep = joined_clusters(np.random.default_rng(seed), 8, 5)
+    want = reference_mean_pass_scores(boxes.astype(np.float64), scores, labels, passes, keep, 0.5)
+    np.testing.assert_allclose(mean_pass_scores(boxes, scores, labels, passes, keep, 0.5), want, rtol=1e-6)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_one_loop_fusion_and_pass_scores_match_the_references(seed):
+    """The mirror pass's post-NMS step computes each cluster once for both results: the fused boxes
+    must be the reference fusion's and the scores the reference mean-pass scores, at every threshold."""
+    boxes, scores, labels, passes, keep = joined_clusters(np.random.default_rng(100 + seed), 10, 6,
+                                                          quarter_turn_share=0.3)
     for threshold in (0.0, 0.3, 0.5, 0.8):
         fused, mean = fused_boxes_and_mean_pass_scores(boxes, scores, labels, passes, keep, threshold)
         assert fused.dtype == mean.dtype == np.float32 and fused.shape == (len(keep), 7)
