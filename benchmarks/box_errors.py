@@ -145,7 +145,7 @@ def box_errors(root: Path, split: str, pred_dir: Path, min_score: float, match_i
 
     per_class = {c: ([], [], []) for c in CLASS_NAMES}
     seen, distance = [], []
-    kinds, kind_bev, kind_iou3d = [], [], []
+    kinds = []  # one per row of per_class["Pothole"], in its order
     for fid in tqdm(read_imageset(root, split), desc="frames", unit="frame", disable=not progress, file=sys.stderr):
         gt, calib, cloud = load_gt_frame_and_cloud(root, fid)
         pr = load_pred_frame(pred_dir, fid, calib)
@@ -164,8 +164,6 @@ def box_errors(root: Path, split: str, pred_dir: Path, min_score: float, match_i
                 seen.append(depth_seen(g, cloud))
                 distance.append(g[:, 0])
                 kinds += pothole_kinds(root, fid, g)
-                kind_bev.append(bev)
-                kind_iou3d.append(pairwise_iou3d(g, p[best]) if len(p) else np.zeros(len(g)))
     report = {"data": str(root), "split": split, "pred": str(pred_dir), "min_score": min_score,
               "match_iou": match_iou, "classes": {}}
     for c, (gs, ps, bevs) in per_class.items():
@@ -183,7 +181,8 @@ def box_errors(root: Path, split: str, pred_dir: Path, min_score: float, match_i
         report["pothole_depth_seen"] = {"median": round(float(np.median(s)), 3),
                                         "share_below_0.7": round(float(np.mean(s < 0.7)), 3), "by_distance": bins}
     if any(k is not None for k in kinds):
-        report["pothole_by_kind"] = kind_report(kinds, np.concatenate(kind_bev), np.concatenate(kind_iou3d), match_iou)
+        gs, ps, bevs = (np.concatenate(a) for a in per_class["Pothole"])
+        report["pothole_by_kind"] = kind_report(kinds, bevs, pairwise_iou3d(gs, ps), match_iou)
     return report
 
 

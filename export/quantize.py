@@ -48,7 +48,7 @@ def calibration_inputs(model_dir: Path, root: str | Path, split: str, n_frames: 
             continue
         pfn_inputs.append({"features": pillars.features.copy(), "n_points": pillars.n_points.copy()})
         vectors = detector.pillar_vectors(pillars)
-        bh_inputs.append({"pseudo_image": detector.pseudo_image(vectors, pillars).copy()})
+        bh_inputs.append({"pseudo_image": detector.pseudo_image(vectors, pillars.cells).copy()})
     if not pfn_inputs:
         raise AgoppError(f"{root} split {split}: no frame with points to calibrate on")
     return pfn_inputs, bh_inputs

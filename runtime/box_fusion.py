@@ -109,6 +109,12 @@ def check_clusters(keep: np.ndarray, n_candidates: int, iou_threshold: float) ->
         raise AgoppError(f"iou_threshold must be a number in [0, 1), got {iou_threshold!r}")
 
 
+def check_fusion_weights(scores: np.ndarray) -> None:
+    """Box fusion weighs each member by its score, so no score may be negative."""
+    if (scores < 0).any():
+        raise AgoppError(f"scores row {int(np.argmax(scores < 0))} is not a finite score >= 0")
+
+
 def fuse_suppressed(boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray, keep: np.ndarray,
                     iou_threshold: float) -> np.ndarray:
     """The kept boxes, each fused with the candidates of its class over `iou_threshold` BEV IoU.
@@ -118,8 +124,7 @@ def fuse_suppressed(boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray, k
     unchanged (they are the kept boxes': cand.scores[keep], cand.labels[keep]).
     """
     b = check_candidates(boxes, scores, labels)
-    if (scores < 0).any():  # they are weights
-        raise AgoppError(f"scores row {int(np.argmax(scores < 0))} is not a finite score >= 0")
+    check_fusion_weights(scores)
     check_clusters(keep, len(b), iou_threshold)
     out = np.empty((len(keep), 7))
     if len(keep):

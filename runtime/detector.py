@@ -106,8 +106,9 @@ class Detector:
             return pillar_vectors(pillars.features, pillars.n_points, self._pfn_affine, self._vectors)
         return self.sessions.run_pfn(pillars.features, pillars.n_points)
 
-    def pseudo_image(self, vectors: np.ndarray, pillars: Pillars) -> np.ndarray:
-        return scatter(vectors, pillars.cells, self.config.grid, self._pseudo_image)
+    def pseudo_image(self, vectors: np.ndarray, cells: np.ndarray) -> np.ndarray:
+        """Pillar vectors (P, C) at their cells (P, 2) -> the (1, C, ny, nx) pseudo-image buffer."""
+        return scatter(vectors, cells, self.config.grid, self._pseudo_image)
 
     def head_maps(self, pseudo_image: np.ndarray) -> HeadMaps:
         return HeadMaps(*self.sessions.run_backbone_head(pseudo_image))
@@ -169,7 +170,7 @@ class Detector:
         """Pillar vectors at their cells -> the backbone's candidates, decoded into `buffers`."""
         t, post = self.timer, self.config.post
         with t("scatter"):
-            pseudo = scatter(vectors, cells, self.config.grid, self._pseudo_image)
+            pseudo = self.pseudo_image(vectors, cells)
         with t("backbone_head"):
             maps = self.head_maps(pseudo)
         with t("decode"):

@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numba import njit
 
-from .box_fusion import _add_member, _is_member, _write_fused, check_clusters
+from .box_fusion import _add_member, _is_member, _write_fused, check_clusters, check_fusion_weights
 from .errors import AgoppError
 from .geometry import wrap_angle
 from .iou import _SIGN_X, _SIGN_Y, _pairwise_setup
@@ -121,8 +121,7 @@ def fused_boxes_and_mean_pass_scores(boxes: np.ndarray, scores: np.ndarray, labe
     over the kept boxes' clusters: both take the same members, so their IoUs are computed once.
     -> ((D, 7) float32 fused boxes, (D,) float32 scores)."""
     b, passes = _checked_passes(boxes, scores, labels, pass_index, keep, iou_threshold, n_passes)
-    if (scores < 0).any():  # they are fusion weights
-        raise AgoppError(f"scores row {int(np.argmax(scores < 0))} is not a finite score >= 0")
+    check_fusion_weights(scores)
     out_boxes = np.empty((len(keep), 7))
     out_scores = np.empty(len(keep), np.float64)
     if len(keep):

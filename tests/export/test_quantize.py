@@ -42,7 +42,7 @@ def test_int8_model_runs_close_to_fp32(tmp_path, tiny_config, activations, quant
     v32 = fp32.pillar_vectors(pillars)
     v8 = int8.pillar_vectors(pillars)
     assert np.abs(v8 - v32).max() < 0.05 * np.abs(v32).max()
-    pseudo = fp32.pseudo_image(v32, pillars).copy()
+    pseudo = fp32.pseudo_image(v32, pillars.cells).copy()
     cls32 = fp32.head_maps(pseudo).cls
     cls8 = int8.head_maps(pseudo).cls
     assert np.abs(cls8 - cls32).max() < 0.1 * np.abs(cls32).max()
@@ -128,7 +128,7 @@ def test_transposed_up_branches_stay_fp32_unless_asked(tmp_path, tiny_config, qu
     fp32, int8 = Detector(out, "fp32"), Detector(out, "int8")
     frame = synthetic_ground_frame(96, 64)
     pillars = fp32.pillars_of(fp32.points_of(frame))
-    pseudo = fp32.pseudo_image(fp32.pillar_vectors(pillars), pillars).copy()
+    pseudo = fp32.pseudo_image(fp32.pillar_vectors(pillars), pillars.cells).copy()
     assert np.corrcoef(int8.head_maps(pseudo).cls.ravel(), fp32.head_maps(pseudo).cls.ravel())[0, 1] > 0.99
 
 
