@@ -3,6 +3,7 @@ DATASET.md's rule 4: BEV IoU = intersection / union area; 3D IoU = BEV intersect
 vertical overlap / union volume. Corners come from geometry.box_corners."""
 
 import numpy as np
+import shapely
 from shapely.geometry import Polygon
 
 from agopp.runtime.geometry import box_corners
@@ -14,12 +15,18 @@ def bev_polygons(boxes):
     return [Polygon(c[:4, :2]) for c in corners]
 
 
+# GEOS's floating overlay can lose a nested box whose long edges lie on the other's (it returned
+# two points for a box inside another, same centre and heading); a fixed 1e-10 m grid makes the
+# overlay exact on that grid, which moves an IoU by under 1e-6 down to this project's 1 mm boxes.
+OVERLAY_GRID_M = 1e-10
+
+
 def bev_intersection_matrix(a, b):
     pa, pb = bev_polygons(a), bev_polygons(b)
     out = np.zeros((len(pa), len(pb)))
     for i, p in enumerate(pa):
         for j, q in enumerate(pb):
-            out[i, j] = p.intersection(q).area
+            out[i, j] = shapely.intersection(p, q, grid_size=OVERLAY_GRID_M).area
     return out
 
 

@@ -5,7 +5,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from agopp.runtime.errors import AgoppError
@@ -249,6 +249,10 @@ box_strategy = st.tuples(
 
 @settings(max_examples=200, deadline=None)
 @given(box_strategy, box_strategy)
+# a box inside another, same centre and heading, long edges shared: IoU 0.375 (GEOS's floating
+# overlay once gave this pair no area; tests/reference/iou.py)
+@example((1.4375, 0.0, 0.0, 0.99999, 0.3125, 0.0, 3.569965560200899),
+         (1.4375, 0.0, 0.0, 0.375, 0.3125, 0.0, 3.569965560200899))
 def test_property_matches_shapely_and_is_bounded(pa, pb):
     a, b = np.array([pa]), np.array([pb])
     got = bev_iou_matrix(a, b)[0, 0]
