@@ -101,6 +101,36 @@ class Intrinsics:
         return self
 
 
+# Where the intrinsics state no image size (a calib file's K_depth, an intrinsics.json or CameraInfo
+# without width and height) the principal point bounds it: a depth image fits when (cx, cy) lies
+# within this fraction of its width (height) of the image's centre ((W - 1)/2, (H - 1)/2). A
+# calibrated depth camera puts it within a few per cent; the same camera at another resolution
+# (640x400 against 848x480's intrinsics, half or double size) 10-50 % off. A crop of a few per
+# cent passes: only a stated size catches every mismatch.
+MAX_PRINCIPAL_POINT_OFFSET = 0.1
+
+
+def depth_size_misfit(intrinsics: Intrinsics, width: int, height: int,
+                      stated: tuple[int, int] | None = None, where: str = "its intrinsics") -> str | None:
+    """Why a width x height depth image does not fit its intrinsics, or None when it does.
+
+    stated   the (width, height) the intrinsics were given for, when known: the size must equal it;
+             else the principal point must lie within MAX_PRINCIPAL_POINT_OFFSET of the centre."""
+    if stated is not None:
+        if (width, height) != tuple(stated):
+            return f"depth is {width}x{height}, {where} says {stated[0]}x{stated[1]}"
+        return None
+    off_x = abs(intrinsics.cx - (width - 1) / 2.0) / width
+    off_y = abs(intrinsics.cy - (height - 1) / 2.0) / height
+    if off_x <= MAX_PRINCIPAL_POINT_OFFSET and off_y <= MAX_PRINCIPAL_POINT_OFFSET:
+        return None
+    implied = f"{round(2 * intrinsics.cx + 1)}x{round(2 * intrinsics.cy + 1)}"
+    return (f"depth is {width}x{height}, but the principal point of {where} (cx {intrinsics.cx:g}, "
+            f"cy {intrinsics.cy:g}) is that of a {implied} image: it must lie within "
+            f"{MAX_PRINCIPAL_POINT_OFFSET:.0%} of the image size of the centre "
+            f"({(width - 1) / 2:g}, {(height - 1) / 2:g}); intrinsics for another resolution?")
+
+
 def parse_intrinsics(text: str) -> Intrinsics:
     """`fx,fy,cx,cy`."""
     parts = text.split(",")

@@ -31,7 +31,7 @@ import numpy as np
 
 from ..arrays import DepthFrame
 from ..errors import AgoppError, DataError
-from ..geometry.frames import Intrinsics, Mount
+from ..geometry.frames import Intrinsics, Mount, depth_size_misfit
 
 IMAGE = "sensor_msgs/msg/Image"
 CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
@@ -306,6 +306,9 @@ def _first_camera_info(reader, topic: str, bag: Path) -> tuple[Intrinsics, int, 
 
 
 def _check_info_size(depth: np.ndarray, info: tuple[Intrinsics, int, int], where: str, bag: Path) -> None:
-    _, w, h = info
-    if w and h and (w, h) != (depth.shape[1], depth.shape[0]):
-        raise DataError(bag, f"{where}: depth is {depth.shape[1]}x{depth.shape[0]}, its CameraInfo says {w}x{h}")
+    intrinsics, w, h = info
+    # CameraInfo's width and height are 0 when the driver left them out: then the principal point
+    misfit = depth_size_misfit(intrinsics, depth.shape[1], depth.shape[0], (w, h) if w and h else None,
+                               "its CameraInfo")
+    if misfit:
+        raise DataError(bag, f"{where}: {misfit}")

@@ -13,7 +13,7 @@ from typing import Iterator
 from ..arrays import DepthFrame
 from ..errors import AgoppError, DataError
 from ..formats.kitti import read_calib, read_depth_png, read_image, read_imageset, read_intrinsics_json
-from ..geometry.frames import Mount
+from ..geometry.frames import Mount, depth_size_misfit
 
 
 def is_dataset_root(path: Path) -> bool:
@@ -54,6 +54,9 @@ class DatasetReplay:
         t = self.root / "training"
         calib = read_calib(t / "calib" / f"{frame_id}.txt")
         depth = read_depth_png(t / "depth" / f"{frame_id}.png")
+        misfit = depth_size_misfit(calib.intrinsics, depth.shape[1], depth.shape[0], where=f"calib/{frame_id}.txt")
+        if misfit:
+            raise DataError(t / "depth" / f"{frame_id}.png", misfit)
         image = None
         image_path = t / "image_2" / f"{frame_id}.png"
         if self.use_image and image_path.is_file():
@@ -105,9 +108,10 @@ class DepthFolderReplay:
         path = self.files[index]
         depth = read_depth_png(path)
         info = self._info
-        if info.width is not None and info.height is not None and depth.shape != (info.height, info.width):
-            raise DataError(path, f"depth is {depth.shape[1]}x{depth.shape[0]}, intrinsics.json says "
-                                  f"{info.width}x{info.height}")
+        stated = (info.width, info.height) if info.width is not None and info.height is not None else None
+        misfit = depth_size_misfit(info.intrinsics, depth.shape[1], depth.shape[0], stated, "intrinsics.json")
+        if misfit:
+            raise DataError(path, misfit)
         stamp = index / self.fps if self.fps else 0.0
         return DepthFrame(depth, info.depth_scale, info.intrinsics, self.mount, None, path.stem, stamp)
 

@@ -65,12 +65,15 @@ def camera_info_msg(ts, ros: int, stamp_ns: int, width: int, height: int, fx, fy
 
 
 def write_bag(path: Path, kind: str, frames: list[BagFrame], intrinsics, encoding: str = "16UC1",
-              depth_msgs=None) -> Path:
+              depth_msgs=None, info_size: tuple[int, int] | None = None) -> Path:
     """kind: 'ros1' (path ends .bag), 'sqlite3' or 'mcap' (path is the bag folder).
-    `depth_msgs` replaces the depth messages (for malformed-message tests)."""
+    `depth_msgs` replaces the depth messages (for malformed-message tests); `info_size` the
+    CameraInfo's (width, height), default the first frame's ((0, 0): a driver that leaves it out)."""
     ros = 1 if kind == "ros1" else 2
     ts = _typestore(ros)
     H, W = frames[0].depth_mm.shape
+    if info_size is not None:
+        W, H = info_size
     if ros == 1:
         from rosbags.rosbag1 import Writer
 
