@@ -10,11 +10,8 @@ import sys
 from pathlib import Path
 
 from agopp.runtime.config import with_post_overrides
+from agopp.runtime.console import add_version, is_torch_missing, needs_torch
 from agopp.runtime.errors import AgoppError
-from agopp.trainer.checkpoint import load_model
-
-from .onnx import export_fp32, parity
-from .quantize import quantize_model_dir
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -37,6 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", action="append", default=[], metavar="post.FIELD=VALUE",
                    help="change a post-processing default in the exported model's config, e.g. post.mirror_pass=true "
                         "(repeatable; only post.*: the other sections must match the weights)")
+    add_version(p)
     return p
 
 
@@ -45,6 +43,16 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.int8 and not args.calib:
             raise AgoppError("--int8 needs --calib ROOT: frames to calibrate the activation ranges on")
+        # torch after the command line: --help, --version and a bad option need none
+        try:
+            from agopp.trainer.checkpoint import load_model
+
+            from .onnx import export_fp32, parity
+            from .quantize import quantize_model_dir
+        except ModuleNotFoundError as e:
+            if not is_torch_missing(e):
+                raise
+            raise needs_torch("agopp-export") from None
         model, cfg = load_model(args.checkpoint)
         cfg = with_post_overrides(cfg, args.set, "an export")
         out = Path(args.out)

@@ -13,6 +13,7 @@ The rooms below, each importing only from the ones under it:
     sinks/      JSONL, KITTI, overlay, record, Rerun: one write(frame, detections, context)
     dataset/    agopp-dataset: backproject, check, SUSTech conversion, merge
     stop_signals.py  SIGINT/SIGTERM/SIGHUP end a run between two frames, outputs whole
+    console.py  what every agopp-* command shows on stderr: --version, --quiet, progress, notices
     cli.py      agopp-run
 """
 

@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from .config import add_post_switches, post_from_args
+from .console import add_version, notice_first_compile, progress
 from .errors import AgoppError
 from .model_files import DEFAULT_MODEL_DIR, SAMPLE_DIR, default_precision
 from .sinks.context import SinkContext
@@ -43,6 +44,7 @@ from .vehicle.potholes import parse_vehicle
 from .vehicle.row_tracker import RowTracker
 
 DEFAULT_VIDEO_FPS = 10.0  # for replays, whose frames carry no rate
+STAMPED_KINDS = ("bag", "camera")  # sources whose frames carry the sensor's stamp (the JSON lines' t)
 
 EPILOG = """exit status:
   0    the source ended (or --max-frames was reached)
@@ -104,7 +106,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--vehicle", default="track=1.2,wheel=0.25",
                    help="wheel geometry for the pothole report: track=M,wheel=M[,wheelbase=M][,diameter=M] "
                         "(default track=1.2,wheel=0.25)")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--quiet", action="store_true", help="no progress bar (or progress lines, where stderr is not a "
+                                                        "terminal) and no compile notice")
+    add_version(p)
     return p
 
 
@@ -139,29 +143,32 @@ def check_options(args: argparse.Namespace) -> None:
 
 
 def frames_of(source, loop: bool, max_frames: int | None):
-    n = 0
+    """(pass, frame) pairs: the source's frames, again from the start under --loop (pass 1, 2, ...)."""
+    n = n_pass = 0
     while True:
         n_this_pass = 0
         for frame in source:
             if max_frames is not None and n >= max_frames:
                 return
-            yield frame
+            yield n_pass, frame
             n += 1
             n_this_pass += 1
         if not loop or n_this_pass == 0:
             return
+        n_pass += 1
 
 
 def with_auto_mount(frames, n_frames: int, quiet: bool = False):
-    """Estimate the mount from the first n_frames, print it, and give every frame that mount."""
+    """Estimate the mount from the first n_frames of (pass, frame) pairs, print it, and give every
+    frame that mount."""
     from .sources.mount_estimate import estimate_mount
 
     frames = iter(frames)
     first = list(itertools.islice(frames, n_frames))
-    estimate = estimate_mount(first)
+    estimate = estimate_mount([frame for _, frame in first])
     print(f"mount auto: {estimate.describe()}", file=sys.stderr)
-    for frame in itertools.chain(first, frames):
-        yield dataclasses.replace(frame, mount=estimate.mount)
+    for n_pass, frame in itertools.chain(first, frames):
+        yield n_pass, dataclasses.replace(frame, mount=estimate.mount)
 
 
 def parse_snapshot_frames(text: str) -> set[int] | None:
@@ -277,21 +284,19 @@ class Sinks:
 
 def run(args: argparse.Namespace, stop: StopSignals | None = None) -> int:
     """One run; `stop` (installed by main) ends it on a signal, between two frames' writes."""
-    from tqdm import tqdm
-
     stop = stop or StopSignals()  # not entered: no handlers, and deferred() only counts
     check_options(args)
     mount = parse_mount_argument(args.mount)
     source = open_source(args, mount)
     try:
-        return _run(args, source, mount, tqdm, stop)
+        return _run(args, source, mount, stop)
     finally:
         close = getattr(source, "close", None)
         if close is not None:
             close()
 
 
-def _run(args, source, mount, tqdm, stop: StopSignals) -> int:
+def _run(args, source, mount, stop: StopSignals) -> int:
     if args.kitti_out and source.kind != "dataset":
         raise AgoppError("--kitti-out needs a dataset replay (frame ids and calibs to write per frame)")
     detector = make_detector(args)
@@ -306,21 +311,26 @@ def _run(args, source, mount, tqdm, stop: StopSignals) -> int:
     frames = frames_of(source, args.loop, args.max_frames)
     if mount == AUTO:
         frames = with_auto_mount(frames, args.mount_frames)
+    has_stamp = source.kind in STAMPED_KINDS
     t_start = time.perf_counter()
     n_frames = n_detections = 0
     wall_ms = []
     disconnected = stopped = sinks = None
     try:
         sinks = Sinks(args, names)  # in here: a stop while a FIFO waits for its reader is a stop too
+        from .pipeline.backproject import kernel_is_cached
+
+        notice_first_compile(kernel_is_cached(), args.quiet)
         detector.warm_up()
-        for index, frame in enumerate(tqdm(frames, total=total, unit="frame", disable=args.quiet, file=sys.stderr)):
+        for index, (n_pass, frame) in enumerate(progress(frames, total=total, desc="agopp-run", unit="frame",
+                                                         disable=args.quiet)):
             t0 = time.perf_counter()
             det = detector.detect(frame)
             vehicle.update(det)
             # a signal here waits until every sink has this frame whole, and the frame is counted
             with stop.deferred():
                 sinks.write(frame, det, SinkContext(index, time.perf_counter() - t_start, detector.last_points, names,
-                                                    g, vehicle.last))
+                                                    g, vehicle.last, n_pass, has_stamp))
                 wall_ms.append((time.perf_counter() - t0) * 1e3)
                 n_frames += 1
                 n_detections += len(det)

@@ -208,14 +208,12 @@ def collate(samples: list[Sample]) -> Batch:
 def build_gt_database(root: str | Path, split: str, cfg: ModelConfig, use_velodyne: bool = False,
                       max_frames: int | None = None, progress: bool = True) -> GTDatabase:
     """Objects of the classes cut from every frame of a split (the training split)."""
-    import sys
-
-    from tqdm import tqdm
+    from agopp.runtime.console import progress as progress_bar
 
     ids = read_imageset(root, split)[:max_frames] if max_frames else read_imageset(root, split)
 
     def frames():
-        for frame_id in tqdm(ids, desc="ground-truth database", unit="frame", disable=not progress, file=sys.stderr):
+        for frame_id in progress_bar(ids, desc="ground-truth database", unit="frame", disable=not progress):
             f = load_frame(root, frame_id, cfg, use_velodyne)
             yield f.frame_id, f.points, f.gt_boxes, f.gt_labels
 

@@ -25,7 +25,6 @@ CUDA) and a DistributedSampler; rank 0 evaluates and writes.
 
 from __future__ import annotations
 
-import argparse
 import math
 import os
 import sys
@@ -40,7 +39,6 @@ from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader, DistributedSampler
 
 from agopp.runtime.config import (
-    VARIANTS,
     ModelConfig,
     apply_train_sets,
     from_plain,
@@ -59,11 +57,11 @@ from .data import FrameDataset, build_gt_database, collate
 from .eval.score import score_frames
 from .losses import detection_losses
 from .model import AgoPointPillars
+from .options import SCHEDULES, train_parser
 from .plots import plot_losses
 from .eval.predict import EVAL_SCORE_THRESHOLD, load_gt_frames, predict_dataset
 from .targets import ASSIGNERS
 
-SCHEDULES = ("onecycle", "cosine")
 # Fields a resumed run may change: they do not alter what is computed.
 RESUMABLE_CHANGES = ("workers", "eval_every")
 
@@ -255,7 +253,7 @@ def run_training(data_root: str | Path, run_dir: str | Path, cfg: ModelConfig, t
     """
     if resume_from is not None and init_from is not None:
         raise AgoppError("a run either resumes its own checkpoint or starts from another's weights, not both")
-    from tqdm import tqdm
+    from agopp.runtime.console import progress as progress_bar
 
     data_root, run_dir = Path(data_root), Path(run_dir)
     rank, world, local = _dist_env(device)
@@ -321,8 +319,8 @@ def run_training(data_root: str | Path, run_dir: str | Path, cfg: ModelConfig, t
         sampler.set_epoch(epoch)
         net.train()
         sums = torch.zeros(5, dtype=torch.float64)  # total, cls, box, dir, batches
-        bar = tqdm(loader, desc=f"epoch {epoch + 1}/{tcfg.epochs}", unit="batch", disable=not (progress and is_main),
-                   file=sys.stderr)
+        bar = progress_bar(loader, desc=f"epoch {epoch + 1}/{tcfg.epochs}", unit="batch",
+                           disable=not (progress and is_main))
         for step, batch in enumerate(bar):
             batch = batch.to(dev)
             terms = detection_losses(net(batch), batch.targets, n_classes)
@@ -372,42 +370,6 @@ def run_training(data_root: str | Path, run_dir: str | Path, cfg: ModelConfig, t
 
 
 # ---------------------------------------------------------------- CLI
-
-
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="agopp-train", description="Train AGO-PointPillars (or an ablation variant) on "
-                                "a DATASET.md dataset. Under torchrun it trains with DistributedDataParallel.")
-    p.add_argument("--data", required=True, type=Path, help="dataset ROOT (ImageSets/, training/)")
-    p.add_argument("--out", required=True, type=Path, help="run folder: model.pth, best.pth, log.csv, loss.png")
-    p.add_argument("--variant", choices=VARIANTS, help="network variant (default: the config's, ago)")
-    p.add_argument("--config", type=Path, help="model config JSON (default: ModelConfig())")
-    p.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
-                   help="override a model config field, e.g. grid.pillar_size_m=0.1 (repeatable)")
-    p.add_argument("--train-set", action="append", default=[], metavar="FIELD=VALUE",
-                   help="override a training field, e.g. augment.rotation_max_deg=10 or assigner=rotated")
-    p.add_argument("--epochs", type=int)
-    p.add_argument("--batch-size", type=int)
-    p.add_argument("--lr", type=float)
-    p.add_argument("--schedule", choices=SCHEDULES)
-    p.add_argument("--workers", type=int, help="data-loading processes per rank (default 2)")
-    p.add_argument("--eval-every", type=int, help="score the val split every E epochs (and after the last)")
-    p.add_argument("--max-frames", type=int, help="use only the first N frames of the train split")
-    p.add_argument("--use-velodyne", action="store_true", default=None,
-                   help="read training/velodyne/ID.bin where present instead of back-projecting the depth "
-                   "(the cache must have been written at the config's grid.pixel_stride to match the runtime)")
-    p.add_argument("--no-augment", action="store_true", help="no flips, rotations, scaling or pasted objects")
-    p.add_argument("--seed", type=int)
-    p.add_argument("--resume", action="store_true", help="continue RUN/model.pth with its configs and state")
-    p.add_argument("--init-from", type=Path, metavar="PTH",
-                   help="start from another run's weights (same model config) with a fresh optimizer and schedule")
-    p.add_argument("--init-partial", action="store_true",
-                   help="with --init-from: load the tensors whose name and shape fit (e.g. all but the head's "
-                   "output convs when the anchors per cell change), leave the rest initialised")
-    p.add_argument("--keep-epochs", action="store_true",
-                   help="also keep each epoch's weights as RUN/epoch_NNN.pth (to average them with agopp-average)")
-    p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
-    p.add_argument("--no-progress", action="store_true", help="no progress bars")
-    return p
 
 
 def _train_overrides(args) -> dict:
@@ -467,7 +429,12 @@ def configs_from_args(args) -> tuple[ModelConfig, TrainConfig, dict | None, Init
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    """agopp-train in-process (and under torchrun); the installed command is trainer/cli.py's,
+    which parses before torch is imported."""
+    return run_parsed(train_parser().parse_args(argv))
+
+
+def run_parsed(args) -> int:
     try:
         if args.device == "cuda" and not torch.cuda.is_available():
             raise AgoppError("--device cuda: no CUDA device is available to torch")

@@ -18,7 +18,6 @@ The output loads wherever a checkpoint does (agopp-eval --model, agopp-export, a
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import sys
 from pathlib import Path
@@ -30,6 +29,7 @@ from agopp.runtime.config import ModelConfig, require_same_config, with_post_ove
 from agopp.runtime.errors import AgoppError, ConfigMismatch
 
 from .checkpoint import read_model_checkpoint, save_checkpoint
+from .options import average_parser
 
 
 def average_state_dicts(state_dicts: Sequence[dict], names: Sequence[str] | None = None) -> dict:
@@ -82,17 +82,13 @@ def average_checkpoints(paths: Sequence[str | Path], post_overrides: Sequence[st
             "averaged_from": [{"path": str(p), "epoch": int(c.get("epoch", 0))} for p, c in zip(paths, ckpts)]}
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="agopp-average", description=__doc__.split("\n\n")[0])
-    p.add_argument("checkpoints", nargs="+", type=Path, help="two or more checkpoints of one model config")
-    p.add_argument("--out", type=Path, required=True, help="the averaged checkpoint to write (atomically)")
-    p.add_argument("--set", action="append", default=[], metavar="post.FIELD=VALUE",
-                   help="change a post-processing default of the output, e.g. post.mirror_pass=true (repeatable)")
-    return p
-
-
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    """agopp-average in-process; the installed command is trainer/cli.py's, which parses before
+    torch is imported."""
+    return run_parsed(average_parser().parse_args(argv))
+
+
+def run_parsed(args) -> int:
     try:
         if not args.out.parent.is_dir():  # before reading and averaging every input
             raise AgoppError(f"{args.out.parent}: folder does not exist")

@@ -26,13 +26,13 @@ def backproject_file(depth_path: Path, intrinsics: Intrinsics, depth_scale: floa
     return len(result.points)
 
 
-def backproject_dataset(root: Path, stride: int = 1) -> int:
+def backproject_dataset(root: Path, stride: int = 1, quiet: bool = False) -> int:
     """Fill training/velodyne/ID.bin for every training/depth/ID.png. -> frames written."""
     training = root / "training"
     ids = frame_ids(training / "depth", ".png")
     if not ids:
         raise AgoppError(f"{training / 'depth'} holds no NNNNNN.png depth images")
-    for frame_id in progress(ids, "backproject"):
+    for frame_id in progress(ids, "backproject", quiet):
         calib = read_calib(training / "calib" / f"{frame_id}.txt")
         image = training / "image_2" / f"{frame_id}.png"
         backproject_file(training / "depth" / f"{frame_id}.png", calib.intrinsics, calib.depth_scale, calib.mount,

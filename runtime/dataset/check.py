@@ -100,7 +100,7 @@ def _check_frame(training: Path, frame_id: str, problems: list[str], counts: Cou
             problems.append(f"{scene}: cannot read: {e}")
 
 
-def check_dataset(root: Path) -> tuple[list[str], dict]:
+def check_dataset(root: Path, quiet: bool = False) -> tuple[list[str], dict]:
     """Every problem of a dataset as 'path:line: message' (or 'path: message'), and a summary
     {"frames": {split: n}, "objects": {type: n}} of what was checked."""
     problems: list[str] = []
@@ -126,7 +126,7 @@ def check_dataset(root: Path) -> tuple[list[str], dict]:
         present.update(frame_ids(training / folder, suffix))
     unlisted = present - set(owner)
     counts: Counter = Counter()
-    for frame_id in progress(sorted(present | set(owner)), "check"):
+    for frame_id in progress(sorted(present | set(owner)), "check", quiet):
         _check_frame(training, frame_id, problems, counts)
     frames = {s: len(ids) for s, ids in splits.items()}
     if unlisted:

@@ -19,6 +19,7 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
+from ..console import add_version
 from ..errors import AgoppError
 from ..geometry.frames import parse_intrinsics, parse_mount
 from .backproject import backproject_dataset, backproject_file
@@ -28,8 +29,13 @@ from .sustech import convert_sustech, parse_image_size
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="agopp-dataset", description="Tools over the DATASET.md layout.")
+    add_version(p)
+    # --quiet after any subcommand, the same as on every agopp-* command
+    quiet = argparse.ArgumentParser(add_help=False)
+    quiet.add_argument("--quiet", action="store_true",
+                       help="no progress bar (or progress lines, where stderr is not a terminal)")
     sub = p.add_subparsers(dest="command", required=True)
-    b = sub.add_parser("backproject", help="fill training/velodyne/ from the depth images, or back-project one image")
+    b = sub.add_parser("backproject", parents=[quiet], help="fill training/velodyne/ from the depth images, or back-project one image")
     b.add_argument("root", nargs="?", type=Path, help="dataset ROOT (or give --depth ... --out for one image)")
     b.add_argument("--stride", type=int, default=1, help="every S-th pixel in each direction (default 1)")
     b.add_argument("--depth", type=Path, help="one 16-bit depth PNG")
@@ -38,20 +44,20 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--mount", help="height=1.2,pitch=18,roll=0,yaw=0 (metres, degrees)")
     b.add_argument("--image", type=Path, help="registered 8-bit image for the intensity (default: 0)")
     b.add_argument("--out", type=Path, help="the .bin to write")
-    s = sub.add_parser("from-sustech", help="SUSTechPOINTS JSON labels -> KITTI label_2 files")
+    s = sub.add_parser("from-sustech", parents=[quiet], help="SUSTechPOINTS JSON labels -> KITTI label_2 files")
     s.add_argument("--labels", required=True, type=Path, help="folder of NNNNNN.json")
     s.add_argument("--calib", required=True, type=Path, help="folder of NNNNNN.txt calib files")
     s.add_argument("--out", required=True, type=Path, help="ROOT/training/label_2")
     s.add_argument("--image-size", help="WxH of the depth image (default: read from ROOT/training/depth/)")
-    c = sub.add_parser("check", help="validate a dataset against DATASET.md, file by file")
+    c = sub.add_parser("check", parents=[quiet], help="validate a dataset against DATASET.md, file by file")
     c.add_argument("root", type=Path)
-    m = sub.add_parser("merge", help="several dataset roots as one: frames renumbered in order, splits joined")
+    m = sub.add_parser("merge", parents=[quiet], help="several dataset roots as one: frames renumbered in order, splits joined")
     m.add_argument("roots", nargs="+", type=Path, help="dataset ROOTs, in the order their frames are numbered")
     m.add_argument("--out", required=True, type=Path, help="the merged ROOT to write (must not exist)")
     m.add_argument("--copy", action="store_true", help="copy the files (default: symbolic links to the sources)")
     m.add_argument("--names", metavar="N1,N2,...",
                    help="one name per root: also write each root's splits alone as ImageSets/NAME_SPLIT.txt")
-    a = sub.add_parser("anchors", help="anchor sizes per class by k-means on the training labels' (l, w, h)")
+    a = sub.add_parser("anchors", parents=[quiet], help="anchor sizes per class by k-means on the training labels' (l, w, h)")
     a.add_argument("root", type=Path)
     a.add_argument("--per-class", default="3", metavar="N|N1,N2",
                    help="sizes per class: one count, or one per class in the config's order (default 3)")
@@ -68,7 +74,7 @@ def _run_backproject(args) -> int:
     if args.root is not None:
         if any(v is not None for v in single + [args.image]):
             raise AgoppError("give either ROOT or --depth/--intrinsics/--depth-scale/--mount/--out, not both")
-        n = backproject_dataset(args.root, args.stride)
+        n = backproject_dataset(args.root, args.stride, args.quiet)
         print(f"wrote {n} point clouds to {args.root / 'training' / 'velodyne'}")
         return 0
     if any(v is None for v in single):
@@ -115,10 +121,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _run_anchors(args)
         if args.command == "from-sustech":
             size = None if args.image_size is None else parse_image_size(args.image_size)
-            n = convert_sustech(args.labels, args.calib, args.out, size)
+            n = convert_sustech(args.labels, args.calib, args.out, size, args.quiet)
             print(f"wrote {n} label files to {args.out}")
             return 0
-        problems, summary = check_dataset(args.root)
+        problems, summary = check_dataset(args.root, args.quiet)
         for line in problems:
             print(line)
         if problems:

@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
-from tqdm import tqdm
+from ..console import progress as progress_bar
 
 
 def frame_ids(folder: Path, suffix: str) -> list[str]:
@@ -13,5 +12,6 @@ def frame_ids(folder: Path, suffix: str) -> list[str]:
     return sorted(p.stem for p in folder.glob(f"*{suffix}") if len(p.stem) == 6 and p.stem.isdigit())
 
 
-def progress(items, desc: str):
-    return tqdm(items, desc=desc, unit="frame", file=sys.stderr)
+def progress(items, desc: str, quiet: bool = False):
+    """A bar on a terminal, a line every so often elsewhere (runtime/console.py), nothing if quiet."""
+    return progress_bar(items, desc=desc, unit="frame", disable=quiet)

@@ -85,13 +85,14 @@ def label_of(box: np.ndarray, obj_type: str, calib, size: tuple[int, int], path:
     return label
 
 
-def convert_sustech(labels_dir: Path, calib_dir: Path, out_dir: Path, image_size: tuple[int, int] | None) -> int:
+def convert_sustech(labels_dir: Path, calib_dir: Path, out_dir: Path, image_size: tuple[int, int] | None,
+                    quiet: bool = False) -> int:
     """Every labels_dir/ID.json -> out_dir/ID.txt (KITTI label lines). -> files written.
     Without image_size, each frame's size is read from the depth PNG beside out_dir."""
     paths = sorted(p for p in labels_dir.glob("*.json") if len(p.stem) == 6 and p.stem.isdigit())
     if not paths:
         raise AgoppError(f"{labels_dir} holds no NNNNNN.json label files")
-    for path in progress(paths, "from-sustech"):
+    for path in progress(paths, "from-sustech", quiet):
         calib = read_calib(calib_dir / f"{path.stem}.txt")
         size = image_size
         if size is None:

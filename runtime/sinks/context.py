@@ -25,7 +25,10 @@ class SinkContext:
     """index: the frame's index in the run, from 0; t_s: seconds since the run started;
     points: (N, 4) float32 vehicle-frame points the detector saw (a view, valid until the next frame);
     class_names: the model's classes; grid: its grid (the bird's-eye ranges);
-    vehicle: the frame's rows and potholes (VehicleOutputs.last)."""
+    vehicle: the frame's rows and potholes (VehicleOutputs.last);
+    pass_index: the pass over the source under --loop, from 0;
+    has_stamp: whether frame.stamp_s is the sensor's stamp (a bag, a camera) rather than the
+    0 of a source without stamps (a dataset root, a depth folder)."""
 
     index: int
     t_s: float
@@ -33,6 +36,8 @@ class SinkContext:
     class_names: tuple[str, ...]
     grid: GridConfig
     vehicle: VehicleFrameOutputs
+    pass_index: int = 0
+    has_stamp: bool = False
 
 
 class Sink(Protocol):

@@ -1,7 +1,13 @@
 """JSON lines: one line per frame, flushed as written.
 
-    {"frame": ID, "t": s, "detections": [{"class", "score", "box"}, ...], "timings_ms": {...},
-     "rows": {...} | null, "potholes": [...]}
+    {"schema": 1, "frame": ID, "pass": P, "index": I, "t": s | null, "elapsed_s": s, "unix_s": s,
+     "detections": [{"class", "score", "box"}, ...], "timings_ms": {...}, "rows": {...} | null,
+     "potholes": [...]}
+
+Every field, its unit and frame: the JSON Schema runtime/data/jsonl.schema.json (installed with the
+package; JSON_LINES_SCHEMA is its path, the file the tests validate every line against) and
+docs/runtime.md. SCHEMA_VERSION goes up when a field changes
+meaning or is removed; a new field keeps it.
 
 JsonlSink builds that record from the frame, its detections and the context; JsonLinesFile is the
 file it goes into.
@@ -23,6 +29,7 @@ import json
 import os
 import stat
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -31,6 +38,8 @@ from ..arrays import DepthFrame, Detections
 from ..errors import AgoppError
 from .context import SinkContext
 
+SCHEMA_VERSION = 1
+JSON_LINES_SCHEMA = Path(__file__).resolve().parents[1] / "data" / "jsonl.schema.json"
 STDOUT = "-"
 JSONL_RULE = ("'-' is stdout (the summary stays on stderr); an existing FIFO or device is written as it is; "
               "a file is written line by line as frames finish (tail -f follows it), each line whole: one "
@@ -124,7 +133,10 @@ class JsonlSink:
 
     def write(self, frame: DepthFrame, detections: Detections, context: SinkContext) -> None:
         d = detections
-        self.file.write({"frame": frame.frame_id, "t": round(context.t_s, 4),
+        c = context
+        self.file.write({"schema": SCHEMA_VERSION, "frame": frame.frame_id, "pass": c.pass_index, "index": c.index,
+                         "t": round(float(frame.stamp_s), 6) if c.has_stamp else None,
+                         "elapsed_s": round(c.t_s, 4), "unix_s": round(time.time(), 3),
                          "detections": detections_to_json(d.boxes, d.labels, d.scores, context.class_names),
                          "timings_ms": {k: round(v, 3) for k, v in d.stage_ms.items()},
                          **context.vehicle.to_json()})

@@ -9,6 +9,7 @@ so a tree seen in five frames counts once.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -148,7 +149,9 @@ class RowTracker:
     is passed on as the expected spacing, so a frame that sees one row still gets an offset.
     fit_kwargs go to fit_rows (not expected_spacing_m, which the tracker sets).
     With the motion estimated, frames whose trees do not match (see _is_jump) drop the history
-    (counted in n_jumps). Frames that are independent scenes (a simulated split) want
+    (counted in n_jumps). A frame with no trees gets the rows of the frames before it, marked
+    stale: age_frames = frames since the newest frame with a tree, confidence scaled by
+    (1 - age_frames / n_frames); once no frame of the window saw a tree, None. Frames that are independent scenes (a simulated split) want
     RowTracker(n_frames=1), or reset() before each.
     """
 
@@ -206,9 +209,19 @@ class RowTracker:
                 self._frames[k] = motion.to_current(self._frames[k])
             self.last_motion = motion
         self._frames.append(cur)
+        # frames since the newest one that saw a tree: rows from history alone must say how old
+        # their evidence is, and fade; with no tree in the window there are no rows
+        age = next((k for k, xy in enumerate(reversed(self._frames)) if len(xy)), None)
+        if age is None:
+            self.landmarks_xy = np.zeros((0, 2))
+            return None
         ordered = np.concatenate([cur, *reversed(list(self._frames)[:-1])]) if len(self._frames) > 1 else cur
         self.landmarks_xy = merge_landmarks(ordered, self.merge_radius_m)
         fit = fit_rows(self.landmarks_xy, expected_spacing_m=self.spacing_m, **self.fit_kwargs)
-        if fit is not None and fit.a_left_m is not None and fit.a_right_m is not None:
+        if fit is None:
+            return None
+        if fit.a_left_m is not None and fit.a_right_m is not None:
             self.spacing_m = fit.spacing_m
+        if age:
+            fit = dataclasses.replace(fit, confidence=fit.confidence * (1.0 - age / self.n_frames), age_frames=age)
         return fit

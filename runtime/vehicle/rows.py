@@ -67,6 +67,9 @@ class RowFit:
     side            (N,) int8 per input tree: +1 left row, -1 right row, +2 / -2 a row beyond
                     them (used for the direction and the curve only), 0 outlier or out of range
     rms_m           rms of the inliers' v residuals
+    age_frames      frames since the newest frame whose trees are in the fit: 0 when this frame saw
+                    a tree; a RowTracker's fit from history alone has age >= 1 and its confidence
+                    scaled by (1 - age_frames / n_frames) (row_tracker.py)
     """
 
     heading_rad: float
@@ -82,6 +85,7 @@ class RowFit:
     u_range_m: tuple[float, float]
     side: np.ndarray
     rms_m: float
+    age_frames: int = 0
 
     @property
     def heading_deg(self) -> float:
@@ -130,7 +134,7 @@ class RowFit:
         return {"heading_deg": round(self.heading_deg, 3),
                 "offset_m": None if self.offset_m is None else round(self.offset_m, 4),
                 "spacing_m": None if self.spacing_m is None else round(self.spacing_m, 4),
-                "confidence": round(self.confidence, 3)}
+                "confidence": round(self.confidence, 3), "age_frames": self.age_frames}
 
 
 def check_xy(tree_xy, what: str = "tree_xy") -> np.ndarray:

@@ -29,7 +29,7 @@ def agopp_run(jsonl: str) -> subprocess.CompletedProcess:
 
 
 def same_apart_from_timing(records: list[dict]) -> list[dict]:
-    return [{k: v for k, v in r.items() if k not in ("t", "timings_ms")} for r in records]
+    return [{k: v for k, v in r.items() if k not in ("elapsed_s", "unix_s", "timings_ms")} for r in records]
 
 
 @pytest.fixture(scope="module")

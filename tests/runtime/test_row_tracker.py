@@ -140,6 +140,29 @@ def test_history_ages_out():
     assert tracker.update(seen_trees(poses[1])[:1]) is None
 
 
+def test_rows_from_history_say_their_age_and_fade():
+    """Trees, then frames without one (an all-zero depth frame): the same rows carried on, marked
+    age 1, 2, ... and their confidence scaled by 1 - age/n_frames, until none is left."""
+    poses = drive(2)
+    tracker = RowTracker(n_frames=4)
+    first = tracker.update(seen_trees(poses[0]))
+    fresh = tracker.update(seen_trees(poses[1]), STEP)
+    assert first.age_frames == 0 and fresh.age_frames == 0 and fresh.to_json()["age_frames"] == 0
+    # standing still since: the landmarks, and so the fit, stay those of the fresh frame
+    stale = [tracker.update(np.zeros((0, 2)), EgoMotion(0.0, 0.0, 0.0)) for _ in range(3)]
+    assert [f.age_frames for f in stale] == [1, 2, 3]
+    for age, f in zip((1, 2, 3), stale):
+        assert f.confidence == pytest.approx(fresh.confidence * (1 - age / 4), rel=1e-12)
+        assert (f.heading_rad, f.offset_m, f.spacing_m) == pytest.approx(
+            (fresh.heading_rad, fresh.offset_m, fresh.spacing_m), abs=1e-12)
+        assert f.to_json()["age_frames"] == age
+    assert tracker.update(np.zeros((0, 2)), EgoMotion(0.0, 0.0, 0.0)) is None
+    assert len(tracker.landmarks_xy) == 0
+    # one tree seen again: fresh (age 0) with the history before it
+    again = tracker.update(seen_trees(poses[1])[:1], EgoMotion(0.0, 0.0, 0.0))
+    assert again is None  # one tree and no history left: no rows
+
+
 def test_independent_scenes_are_not_merged():
     from test_rows import straight_rows
 

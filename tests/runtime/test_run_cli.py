@@ -56,7 +56,8 @@ def test_replay_writes_jsonl_and_kitti_files(dataset, model_dir, tmp_path, capsy
     lines = [json.loads(l) for l in (tmp_path / "out.jsonl").read_text().splitlines()]
     assert [l["frame"] for l in lines] == ["000000", "000001", "000002"]
     for l in lines:
-        assert set(l) == {"frame", "t", "detections", "timings_ms", "rows", "potholes"}
+        assert set(l) == {"schema", "frame", "pass", "index", "t", "elapsed_s", "unix_s", "detections", "timings_ms",
+                          "rows", "potholes"}
         assert set(l["timings_ms"]) >= {"backproject", "pillarize", "pfn", "scatter", "backbone_head", "decode", "nms", "box_fusion", "pothole_heights"}
         for d in l["detections"]:
             assert d["class"] in ("Pothole", "Tree") and len(d["box"]) == 7 and 0 < d["score"] <= 1

@@ -46,7 +46,8 @@ def test_update_gives_the_json_line_keys():
     trees, holes = tree_boxes(), pothole_boxes()
     out = VehicleOutputs(CLASSES, VEHICLE).update(detections(trees, holes))
     assert set(out) == {"rows", "potholes"}
-    assert set(out["rows"]) == {"heading_deg", "offset_m", "spacing_m", "confidence"}
+    assert set(out["rows"]) == {"heading_deg", "offset_m", "spacing_m", "confidence", "age_frames"}
+    assert out["rows"]["age_frames"] == 0
     assert out["rows"]["heading_deg"] == pytest.approx(5.0, abs=1e-3)
     assert out["rows"]["offset_m"] == pytest.approx(0.3, abs=1e-4)
     assert out["rows"]["spacing_m"] == pytest.approx(3.2, abs=1e-4)
@@ -74,8 +75,12 @@ def test_the_tracker_keeps_rows_through_a_frame_without_trees():
     outputs = VehicleOutputs(CLASSES, VEHICLE, RowTracker(n_frames=3))
     first = outputs.update(detections(tree_boxes(heading_deg=0.0, offset_m=0.0), np.zeros((0, 7))))
     # Half a metre ahead, nothing seen: the rows are the first frame's trees, carried back 0.5 m.
+    # Marked one frame old, its confidence scaled by 1 - 1/3 (the tracker's window of 3 frames).
     second = outputs.update(Detections.empty(), EgoMotion(0.5, 0.0, 0.0))
-    assert second["rows"] == first["rows"]
+    assert second["rows"] == {**first["rows"], "age_frames": 1,
+                              "confidence": round(outputs.last.rows.confidence, 3)}
+    assert outputs.last.rows.confidence == pytest.approx(fit_rows(tree_boxes(heading_deg=0.0, offset_m=0.0)[:, :2]
+                                                                  - [0.5, 0.0]).confidence * 2 / 3, rel=1e-9)
     assert outputs.last.rows is not None and outputs.last.potholes == ()
     outputs.reset()
     assert outputs.update(Detections.empty())["rows"] is None

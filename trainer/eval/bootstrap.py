@@ -103,11 +103,9 @@ def _check_draws(resamples, level, gt_frames, *pred_sets):
 def _draws(rng, n_frames: int, resamples: int, progress: bool):
     draws = range(int(resamples))
     if progress:
-        import sys
+        from agopp.runtime.console import progress as progress_bar
 
-        from tqdm import tqdm
-
-        draws = tqdm(draws, desc="bootstrap", unit="draw", file=sys.stderr)
+        draws = progress_bar(draws, desc="bootstrap", unit="draw")
     for _ in draws:
         yield rng.integers(0, n_frames, n_frames)
 

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Sequence
 
 from agopp.runtime.config import add_post_switches, post_from_args, post_switches_given
+from agopp.runtime.console import add_version, is_torch_missing, needs_torch
 from agopp.runtime.errors import AgoppError
 from agopp.runtime.formats.atomic import write_text_atomic
 from agopp.runtime.model_files import SHIPPED_CHECKPOINT
@@ -43,7 +44,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --pred and --bootstrap: also the interval of mAP(--pred) - mAP(DIR2) over the same "
                         "draws (JSON key mAP_difference)")
     p.add_argument("--json", metavar="OUT", help="write the figures as JSON to OUT ('-': stdout, table to stderr)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--quiet", "--no-progress", dest="no_progress", action="store_true",
+                   help="no progress bars (or progress lines, where stderr is not a terminal)")
+    add_version(p)
     return p
 
 
@@ -79,10 +82,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                 from ..checkpoint import read_model_checkpoint
                 from .predict import load_gt_frames, predict_split
             except ModuleNotFoundError as e:
-                if e.name != "torch":
+                if not is_torch_missing(e):
                     raise
-                raise AgoppError("--model runs the checkpoint with PyTorch, which is not installed: "
-                                 "pip install 'agopp[train]' (or score files with --pred)") from None
+                raise needs_torch("agopp-eval --model") from None
 
             _, cfg = read_model_checkpoint(args.model)
             post = post_from_args(cfg.post, args)

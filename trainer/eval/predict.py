@@ -12,7 +12,6 @@ cloud (runtime.post.pothole_heights) where the config asks for it, as the runtim
 from __future__ import annotations
 
 import dataclasses
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -40,7 +39,7 @@ def predict_dataset(model: AgoPointPillars, cfg: ModelConfig, dataset: FrameData
     """Every frame of `dataset` (in order) -> FrameBoxes predictions, vehicle frame, post-processed
     as cfg.post says (runtime.post.postprocess) but above score_threshold. With post.mirror_pass the
     model also runs on each frame mirrored left-right, batch for batch, and both passes are joined."""
-    from tqdm import tqdm
+    from agopp.runtime.console import progress as progress_bar
 
     was_training = model.training
     model.eval()
@@ -54,8 +53,8 @@ def predict_dataset(model: AgoPointPillars, cfg: ModelConfig, dataset: FrameData
     frames: list[FrameBoxes] = []
     try:
         batches = zip(loader, mirrored_loader) if mirrored_loader is not None else ((b, None) for b in loader)
-        for batch, mirrored in tqdm(batches, total=len(loader), desc="predicting", unit="batch",
-                                    disable=not progress, file=sys.stderr):
+        for batch, mirrored in progress_bar(batches, total=len(loader), desc="predicting", unit="batch",
+                                            disable=not progress):
             maps = _head_maps(model, batch, device)
             maps_m = _head_maps(model, mirrored, device) if mirrored is not None else None
             for b, frame_id in enumerate(batch.frame_ids):
@@ -95,10 +94,10 @@ def predict_split(checkpoint: str | Path, root: str | Path, split: str, *, post:
 
 
 def load_gt_frames(root: str | Path, frame_ids: list[str], progress: bool = True) -> list[FrameBoxes]:
-    from tqdm import tqdm
+    from agopp.runtime.console import progress as progress_bar
 
     return [load_gt_frame(root, fid)[0]
-            for fid in tqdm(frame_ids, desc="loading ground truth", unit="frame", disable=not progress, file=sys.stderr)]
+            for fid in progress_bar(frame_ids, desc="loading ground truth", unit="frame", disable=not progress)]
 
 
 def evaluate_checkpoint(checkpoint: str | Path, root: str | Path, split: str, *,

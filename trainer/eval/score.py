@@ -15,13 +15,12 @@ numpy only (plus the runtime's numba IoU): no torch, so the runtime may score re
 
 from __future__ import annotations
 
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
-from tqdm import tqdm
+from agopp.runtime.console import progress as progress_lines
 
 from agopp.runtime.config import CLASS_NAMES
 from agopp.runtime.errors import AgoppError, DataError
@@ -374,7 +373,7 @@ def load_split(root: str | Path, split: str, pred_dir: str | Path,
     if not Path(pred_dir).is_dir():
         raise AgoppError(f"prediction folder {pred_dir} does not exist")
     gts, preds = [], []
-    for frame_id in tqdm(ids, desc=f"loading {split}", unit="frame", disable=not progress, file=sys.stderr):
+    for frame_id in progress_lines(ids, desc=f"loading {split}", unit="frame", disable=not progress):
         gt, calib = load_gt_frame(root, frame_id)
         gts.append(gt)
         preds.append(load_pred_frame(pred_dir, frame_id, calib))

@@ -13,6 +13,7 @@ import time
 from collections import Counter
 from pathlib import Path
 
+from agopp.runtime.console import add_version
 from agopp.runtime.errors import AgoppError
 from agopp.runtime.sources.live import parse_resolution
 
@@ -21,7 +22,9 @@ from .scenario import SCENARIOS, TREE_KINDS, make_scenario
 
 
 def _generate_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="agopp-synth", description="Simulate labelled orchard depth frames.")
+    p = argparse.ArgumentParser(prog="agopp-synth", description="Simulate labelled orchard depth frames.",
+                                epilog="agopp-synth preview ROOT [--frames IDS] [--out DIR]: depth images with the "
+                                       "projected boxes and a bird's-eye view, as PNGs (agopp-synth preview --help)")
     p.add_argument("--out", required=True, help="dataset root to write (DATASET.md layout): a new or empty folder, "
                                                 "unless --overwrite")
     p.add_argument("--overwrite", action="store_true",
@@ -37,7 +40,9 @@ def _generate_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=None, help="worker processes (default: CPU cores)")
     p.add_argument("--velodyne", default="grid", choices=("full", "grid", "none"),
                    help="point-cloud cache: whole image, cropped to the default grid (default), or none")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--quiet", action="store_true", help="no progress bar (or progress lines, where stderr is not a "
+                                                        "terminal)")
+    add_version(p)
     p.add_argument("--scenario", default="classic", choices=SCENARIOS,
                    help="classic: the released models' simulator (one tree form, --camera); wide: sensor, mount, "
                         "tree architecture and ground drawn per frame from real orchards' ranges (default: classic)")
@@ -56,6 +61,7 @@ def _preview_parser() -> argparse.ArgumentParser:
     p.add_argument("root", help="dataset root")
     p.add_argument("--frames", default=None, help="comma-separated frame ids (default: all)")
     p.add_argument("--out", default=None, help="folder for the PNGs (default: ROOT/preview)")
+    add_version(p)
     return p
 
 

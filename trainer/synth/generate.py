@@ -12,8 +12,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from tqdm import tqdm
-
+from agopp.runtime.console import progress as progress_bar
 from agopp.runtime.errors import AgoppError
 from agopp.runtime.formats.kitti import write_imageset
 
@@ -83,7 +82,7 @@ def generate_dataset(root: str | Path, n_frames: int, seed: int, camera: CameraM
     workers = min(workers, n_frames)
     root = Path(root)
     jobs = [(str(root), int(seed), i, camera, velodyne, scenario) for i in range(n_frames)]
-    bar = tqdm(total=n_frames, desc="agopp-synth", unit="frame", disable=not progress)
+    bar = progress_bar(total=n_frames, desc="agopp-synth", unit="frame", disable=not progress)
     summaries: list[FrameSummary] = []
     try:
         if workers == 1:

@@ -1,0 +1,136 @@
+"""What every agopp-* command shows on stderr, the same way: --version, --quiet, progress, the
+first-run compile notice, and the one line a torch-free install answers the torch commands with.
+
+    add_common_options(parser)              --version (from the package metadata) and --quiet
+    for x in progress(items, total=n, desc="loading", unit="frame", disable=args.quiet): ...
+    notice_first_compile(kernel_is_cached())   "compiling kernels, about 20 s, once" on a cold cache
+    raise needs_torch("agopp-train")        error: agopp-train needs PyTorch: pip install 'agopp[train]'
+
+Progress is a tqdm bar only when stderr is a terminal. Anywhere else (a log file, systemd's
+journal, a pipe) a bar would be carriage-return redraws, about 30 bytes a redraw (140 KB over
+5000 frames), so it is one plain line every PROGRESS_EVERY_N items or PROGRESS_EVERY_S seconds,
+whichever comes first, and one at the end.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from importlib import metadata
+
+TRAIN_EXTRA = "agopp[train]"
+PROGRESS_EVERY_N = 100
+PROGRESS_EVERY_S = 30.0
+
+
+def package_version() -> str:
+    try:
+        return metadata.version("agopp")
+    except metadata.PackageNotFoundError:  # run from a source tree that was never installed
+        return "unknown (not installed)"
+
+
+def add_version(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--version", action="version", version=f"%(prog)s {package_version()}")
+
+
+def add_common_options(parser: argparse.ArgumentParser) -> None:
+    """--version and --quiet (no progress, no notices; errors and results still print)."""
+    add_version(parser)
+    parser.add_argument("--quiet", action="store_true", help="no progress bar or progress lines on stderr")
+
+
+def needs_torch(command: str):
+    """The error a torch-free install gives for a command that needs torch (AgoppError)."""
+    from .errors import AgoppError
+
+    return AgoppError(f"{command} needs PyTorch: pip install '{TRAIN_EXTRA}'")
+
+
+def is_torch_missing(error: ModuleNotFoundError) -> bool:
+    return (error.name or "").split(".")[0] == "torch"
+
+
+class LineProgress:
+    """tqdm's small interface (iterate, update, set_postfix, close) as plain lines:
+    `desc: 300/5000 frame (6 %), 41.2 frame/s` every every_n items or every_s seconds, and at the end."""
+
+    def __init__(self, iterable=None, total=None, desc=None, unit="it", stream=None,
+                 every_n: int = PROGRESS_EVERY_N, every_s: float = PROGRESS_EVERY_S):
+        self.iterable = iterable
+        self.total = total if total is not None else (len(iterable) if hasattr(iterable, "__len__") else None)
+        self.desc = desc or "progress"
+        self.unit = unit
+        self.stream = stream if stream is not None else sys.stderr
+        self.every_n, self.every_s = every_n, every_s
+        self.n = 0
+        self._postfix = ""
+        self._t0 = self._t_line = time.monotonic()
+        self._n_line = 0
+        self._closed = False
+
+    def __iter__(self):
+        try:
+            for item in self.iterable:
+                yield item
+                self.update(1)
+        finally:
+            self.close()
+
+    def update(self, n: int = 1) -> None:
+        self.n += n
+        now = time.monotonic()
+        if self.n - self._n_line >= self.every_n or now - self._t_line >= self.every_s:
+            self._line(now)
+
+    def set_postfix(self, **values) -> None:
+        self._postfix = ", ".join(f"{k}={v}" for k, v in values.items())
+
+    def close(self) -> None:
+        if not self._closed:
+            self._closed = True
+            if self.n != self._n_line:
+                self._line(time.monotonic())
+
+    def _line(self, now: float) -> None:
+        self._n_line, self._t_line = self.n, now
+        count = f"{self.n}/{self.total}" if self.total else f"{self.n}"
+        share = f" ({100 * self.n / self.total:.0f} %)" if self.total else ""
+        elapsed = now - self._t0
+        rate = f", {self.n / elapsed:.1f} {self.unit}/s" if elapsed > 0 else ""
+        post = f", {self._postfix}" if self._postfix else ""
+        print(f"{self.desc}: {count} {self.unit}{share}{rate}{post}", file=self.stream, flush=True)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+class _Silent(LineProgress):
+    def _line(self, now: float) -> None:
+        pass
+
+
+def progress(iterable=None, total=None, desc=None, unit="it", disable: bool = False, stream=None):
+    """A progress bar (tqdm) on a terminal stderr, LineProgress elsewhere, nothing when disabled."""
+    stream = stream if stream is not None else sys.stderr
+    if disable:
+        return _Silent(iterable, total, desc, unit, stream)
+    if stream.isatty():
+        from tqdm import tqdm
+
+        return tqdm(iterable, total=total, desc=desc, unit=unit, file=stream)
+    return LineProgress(iterable, total, desc, unit, stream)
+
+
+def notice_first_compile(kernels_cached: bool | None, quiet: bool = False) -> bool:
+    """One stderr line before the kernels compile on a cold numba cache (a first run is silent
+    for about 20 s otherwise); kernels_cached from pipeline.backproject.kernel_is_cached (None:
+    cannot tell, no line). True when the line was printed."""
+    if quiet or kernels_cached is not False:
+        return False
+    print("compiling kernels, about 20 s, once (numba caches them for later runs)", file=sys.stderr, flush=True)
+    return True

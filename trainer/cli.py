@@ -1,0 +1,35 @@
+"""agopp-train and agopp-average as installed commands: the command line is parsed first, with no
+torch (trainer/options.py), so --help, --version and a bad option answer in a torch-free install;
+then the torch side loads, or one line says it needs the train extra, exit 2."""
+
+from __future__ import annotations
+
+import sys
+
+from agopp.runtime.console import is_torch_missing, needs_torch
+
+from .options import average_parser, train_parser
+
+
+def train_main(argv: list[str] | None = None) -> int:
+    args = train_parser().parse_args(argv)
+    try:
+        from .train import run_parsed
+    except ModuleNotFoundError as e:
+        if not is_torch_missing(e):
+            raise
+        print(f"error: {needs_torch('agopp-train')}", file=sys.stderr)
+        return 2
+    return run_parsed(args)
+
+
+def average_main(argv: list[str] | None = None) -> int:
+    args = average_parser().parse_args(argv)
+    try:
+        from .weight_average import run_parsed
+    except ModuleNotFoundError as e:
+        if not is_torch_missing(e):
+            raise
+        print(f"error: {needs_torch('agopp-average')}", file=sys.stderr)
+        return 2
+    return run_parsed(args)

@@ -1,0 +1,62 @@
+"""The command lines of agopp-train and agopp-average, with no torch import: trainer/cli.py parses
+them before the torch side loads, so --help, --version and a bad option answer in a torch-free
+install."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from agopp.runtime.config import VARIANTS
+from agopp.runtime.console import add_version
+
+SCHEDULES = ("onecycle", "cosine")
+
+
+def train_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="agopp-train", description="Train AGO-PointPillars (or an ablation variant) on "
+                                "a DATASET.md dataset. Under torchrun it trains with DistributedDataParallel.")
+    p.add_argument("--data", required=True, type=Path, help="dataset ROOT (ImageSets/, training/)")
+    p.add_argument("--out", required=True, type=Path, help="run folder: model.pth, best.pth, log.csv, loss.png")
+    p.add_argument("--variant", choices=VARIANTS, help="network variant (default: the config's, ago)")
+    p.add_argument("--config", type=Path, help="model config JSON (default: ModelConfig())")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
+                   help="override a model config field, e.g. grid.pillar_size_m=0.1 (repeatable)")
+    p.add_argument("--train-set", action="append", default=[], metavar="FIELD=VALUE",
+                   help="override a training field, e.g. augment.rotation_max_deg=10 or assigner=rotated")
+    p.add_argument("--epochs", type=int)
+    p.add_argument("--batch-size", type=int)
+    p.add_argument("--lr", type=float)
+    p.add_argument("--schedule", choices=SCHEDULES)
+    p.add_argument("--workers", type=int, help="data-loading processes per rank (default 2)")
+    p.add_argument("--eval-every", type=int, help="score the val split every E epochs (and after the last)")
+    p.add_argument("--max-frames", type=int, help="use only the first N frames of the train split")
+    p.add_argument("--use-velodyne", action="store_true", default=None,
+                   help="read training/velodyne/ID.bin where present instead of back-projecting the depth "
+                   "(the cache must have been written at the config's grid.pixel_stride to match the runtime)")
+    p.add_argument("--no-augment", action="store_true", help="no flips, rotations, scaling or pasted objects")
+    p.add_argument("--seed", type=int)
+    p.add_argument("--resume", action="store_true", help="continue RUN/model.pth with its configs and state")
+    p.add_argument("--init-from", type=Path, metavar="PTH",
+                   help="start from another run's weights (same model config) with a fresh optimizer and schedule")
+    p.add_argument("--init-partial", action="store_true",
+                   help="with --init-from: load the tensors whose name and shape fit (e.g. all but the head's "
+                   "output convs when the anchors per cell change), leave the rest initialised")
+    p.add_argument("--keep-epochs", action="store_true",
+                   help="also keep each epoch's weights as RUN/epoch_NNN.pth (to average them with agopp-average)")
+    p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
+    p.add_argument("--quiet", "--no-progress", dest="no_progress", action="store_true",
+                   help="no progress bars (or progress lines, where stderr is not a terminal)")
+    add_version(p)
+    return p
+
+
+def average_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="agopp-average",
+                                description="One model from the mean of several checkpoints' weights (a model soup).")
+    p.add_argument("checkpoints", nargs="+", type=Path, help="two or more checkpoints of one model config")
+    p.add_argument("--out", type=Path, required=True, help="the averaged checkpoint to write (atomically)")
+    p.add_argument("--set", action="append", default=[], metavar="post.FIELD=VALUE",
+                   help="change a post-processing default of the output, e.g. post.mirror_pass=true (repeatable)")
+    add_version(p)
+    return p
