@@ -8,11 +8,10 @@ from pathlib import Path
 
 from ..errors import AgoppError, DataError
 from ..formats.kitti import Calib, parse_label_line, read_calib, read_depth_png, read_image
+from ..geometry.frames import depth_size_misfit
 from .folders import frame_ids, progress
 
 SPLITS = ("train", "val", "test")
-# How far (pixels, as a fraction of the image side) cx, cy may sit from the image centre.
-MAX_PRINCIPAL_POINT_OFFSET = 0.1
 
 
 def _check_imageset(path: Path, problems: list[str]) -> list[str]:
@@ -56,11 +55,10 @@ def _check_depth(path: Path, calib: Calib | None, problems: list[str]) -> tuple[
         return None
     H, W = depth.shape
     if calib is not None:
-        cx, cy = calib.intrinsics.cx, calib.intrinsics.cy
-        if (abs(cx - (W - 1) / 2) > MAX_PRINCIPAL_POINT_OFFSET * W
-                or abs(cy - (H - 1) / 2) > MAX_PRINCIPAL_POINT_OFFSET * H):
-            problems.append(f"{path}: depth image is {W}x{H} but its calib has cx={cx:g}, cy={cy:g}, which suggest "
-                            f"about {2 * cx + 1:.0f}x{2 * cy + 1:.0f}")
+        # the rule agopp-run replays by (geometry.frames.depth_size_misfit, docs/contracts.md)
+        misfit = depth_size_misfit(calib.intrinsics, W, H, where="its calib")
+        if misfit:
+            problems.append(f"{path}: {misfit}")
     return W, H
 
 

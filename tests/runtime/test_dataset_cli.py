@@ -225,7 +225,8 @@ def test_check_reports_every_broken_file_with_its_line(tmp_path, capsys):
         f"{tr / 'velodyne' / '000003.bin'}: 17 bytes is not a whole number",
         f"{tr / 'image_2' / '000003.png'}: image is 64x41, its depth image 64x40",
         f"{tr / 'scene' / '000004.json'}:3: not JSON",
-        f"{tr / 'depth' / '000005.png'}: depth image is 128x80 but its calib has cx=31.5, cy=19.5",
+        f"{tr / 'depth' / '000005.png'}: depth is 128x80, but the principal point of its calib (cx 31.5, cy 19.5) "
+        "is that of a 64x40 image",
         f"{tr / 'image_2' / '000005.png'}: image is 64x40, its depth image 128x80",
         f"{tmp_path / 'ImageSets' / 'val.txt'}:2: frame id '12345' is not six digits",
         f"{tmp_path / 'ImageSets' / 'val.txt'}: frame 000001 is also in train",
