@@ -10,18 +10,22 @@ import sys
 from pathlib import Path
 
 from agopp.runtime.config import with_post_overrides
-from agopp.runtime.console import add_version, is_torch_missing, needs_torch
+from agopp.runtime.console import add_version, check_ranges, is_torch_missing, needs_torch, ranges_help
 from agopp.runtime.errors import AgoppError
 
 
+EXPORT_RANGES = (("--calib-frames", 1, True, None),)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="agopp-export", description="Export a checkpoint to the runtime's two ONNX graphs.")
+    p = argparse.ArgumentParser(prog="agopp-export", description="Export a checkpoint to the runtime's two ONNX graphs.",
+                                epilog=ranges_help(EXPORT_RANGES))
     p.add_argument("checkpoint", help="RUN/model.pth or RUN/best.pth")
     p.add_argument("--out", required=True, help="model directory to write")
     p.add_argument("--int8", action="store_true", help="also write statically quantized *.int8.onnx")
     p.add_argument("--calib", help="dataset root whose frames calibrate the int8 graphs")
-    p.add_argument("--calib-split", default="train")
-    p.add_argument("--calib-frames", type=int, default=32)
+    p.add_argument("--calib-split", default="train", help="ImageSets/SPLIT.txt of --calib (default train)")
+    p.add_argument("--calib-frames", type=int, default=32, help="frames that calibrate the int8 graphs (default 32)")
     p.add_argument("--activations", choices=("u8", "s8"), default="u8",
                    help="int8 activation signedness (weights are always s8); u8 is faster on most x86 CPUs")
     p.add_argument("--quantize-pfn", action="store_true",
@@ -41,6 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
+        check_ranges(args, EXPORT_RANGES)
         if args.int8 and not args.calib:
             raise AgoppError("--int8 needs --calib ROOT: frames to calibrate the activation ranges on")
         # torch after the command line: --help, --version and a bad option need none

@@ -20,7 +20,6 @@ import argparse
 import contextlib
 import dataclasses
 import itertools
-import math
 import signal
 import sys
 import time
@@ -29,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from .config import add_post_switches, post_from_args
-from .console import add_version, notice_first_compile, progress
+from .console import add_version, check_ranges, notice_first_compile, progress
 from .errors import AgoppError
 from .model_files import DEFAULT_MODEL_DIR, SAMPLE_DIR, default_precision
 from .sinks.context import SinkContext
@@ -128,14 +127,7 @@ NUMERIC_RANGES = (
 def check_options(args: argparse.Namespace) -> None:
     """Every numeric option within NUMERIC_RANGES, and the option strings that parse alone
     (--vehicle, --snapshot-frames) parsed once here, so a typo costs no model load."""
-    for flag, lo, lo_ok, hi in NUMERIC_RANGES:
-        v = getattr(args, flag[2:].replace("-", "_"))
-        if v is None:
-            continue
-        low = v >= lo if lo_ok else v > lo
-        if not (math.isfinite(v) and low and (hi is None or v <= hi)):
-            want = (f"within [{lo:g}, {hi:g}]" if hi is not None else f"{'>=' if lo_ok else '>'} {lo:g}")
-            raise AgoppError(f"{flag} must be {want}, got {v}")
+    check_ranges(args, NUMERIC_RANGES)
     parse_vehicle(args.vehicle)
     parse_resolution(args.resolution)
     if args.snapshot:

@@ -5,6 +5,7 @@ first-run compile notice, and the one line a torch-free install answers the torc
     for x in progress(items, total=n, desc="loading", unit="frame", disable=args.quiet): ...
     notice_first_compile(kernel_is_cached())   "compiling kernels, about 20 s, once" on a cold cache
     raise needs_torch("agopp-train")        error: agopp-train needs PyTorch: pip install 'agopp[train]'
+    check_ranges(args, RANGES)              each numeric option in its range, one error naming it
 
 Progress is a tqdm bar only when stderr is a terminal. Anywhere else (a log file, systemd's
 journal, a pipe) a bar would be carriage-return redraws, about 30 bytes a redraw (140 KB over
@@ -15,6 +16,7 @@ whichever comes first, and one at the end.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from importlib import metadata
@@ -39,6 +41,30 @@ def add_common_options(parser: argparse.ArgumentParser) -> None:
     """--version and --quiet (no progress, no notices; errors and results still print)."""
     add_version(parser)
     parser.add_argument("--quiet", action="store_true", help="no progress bar or progress lines on stderr")
+
+
+def check_ranges(args: argparse.Namespace, ranges) -> None:
+    """Each numeric option within its range, before any work: ranges holds (option, lowest,
+    lowest allowed itself?, highest or None); a value outside, or not finite, raises one
+    AgoppError naming the option ("--epochs must be >= 1, got 0"). Options left None are skipped."""
+    from .errors import AgoppError
+
+    for flag, lo, lo_ok, hi in ranges:
+        v = getattr(args, flag[2:].replace("-", "_"))
+        if v is None:
+            continue
+        low = v >= lo if lo_ok else v > lo
+        if not (math.isfinite(v) and low and (hi is None or v <= hi)):
+            want = f"within [{lo:g}, {hi:g}]" if hi is not None else f"{'>=' if lo_ok else '>'} {lo:g}"
+            raise AgoppError(f"{flag} must be {want}, got {v}")
+
+
+def ranges_help(ranges) -> str:
+    """The ranges as one line for an --help epilog."""
+    parts = []
+    for flag, lo, lo_ok, hi in ranges:
+        parts.append(f"{flag} within [{lo:g}, {hi:g}]" if hi is not None else f"{flag} {'>=' if lo_ok else '>'} {lo:g}")
+    return "ranges (checked first; outside: one error line naming the option, exit 2): " + "; ".join(parts)
 
 
 def needs_torch(command: str):

@@ -38,7 +38,8 @@ def run_entry(name, args, shim, cwd):
     code = (f"import sys; sys.argv = {[name, *args]!r}; import importlib; "
             f"sys.exit(getattr(importlib.import_module({module!r}), {func!r})())")
     return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=cwd, timeout=120,
-                          env={"PATH": "/usr/bin:/bin", "PYTHONPATH": str(shim), "HOME": str(cwd),
+                          env={"PATH": "/usr/bin:/bin", "HOME": str(cwd),
+                               "PYTHONPATH": os.pathsep.join([str(shim), *filter(None, [os.environ.get("PYTHONPATH")])]),
                                **{k: os.environ[k] for k in ("NUMBA_CACHE_DIR",) if k in os.environ}})
 
 

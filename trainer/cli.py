@@ -7,12 +7,18 @@ from __future__ import annotations
 import sys
 
 from agopp.runtime.console import is_torch_missing, needs_torch
+from agopp.runtime.errors import AgoppError
 
-from .options import average_parser, train_parser
+from .options import average_parser, check_train_options, train_parser
 
 
 def train_main(argv: list[str] | None = None) -> int:
     args = train_parser().parse_args(argv)
+    try:
+        check_train_options(args)  # before torch: a bad value is refused in any install
+    except AgoppError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     try:
         from .train import run_parsed
     except ModuleNotFoundError as e:

@@ -8,14 +8,25 @@ import argparse
 from pathlib import Path
 
 from agopp.runtime.config import VARIANTS
-from agopp.runtime.console import add_version
+from agopp.runtime.console import add_version, check_ranges, ranges_help
 
 SCHEDULES = ("onecycle", "cosine")
+# (option, lowest, lowest allowed itself?, highest): checked before torch loads (console.check_ranges)
+TRAIN_RANGES = (
+    ("--epochs", 1, True, None),
+    ("--batch-size", 1, True, None),
+    ("--lr", 0.0, False, None),
+    ("--workers", 0, True, None),
+    ("--eval-every", 1, True, None),
+    ("--max-frames", 1, True, None),
+    ("--seed", 0, True, None),
+)
 
 
 def train_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="agopp-train", description="Train AGO-PointPillars (or an ablation variant) on "
-                                "a DATASET.md dataset. Under torchrun it trains with DistributedDataParallel.")
+                                "a DATASET.md dataset. Under torchrun it trains with DistributedDataParallel.",
+                                epilog=ranges_help(TRAIN_RANGES))
     p.add_argument("--data", required=True, type=Path, help="dataset ROOT (ImageSets/, training/)")
     p.add_argument("--out", required=True, type=Path, help="run folder: model.pth, best.pth, log.csv, loss.png")
     p.add_argument("--variant", choices=VARIANTS, help="network variant (default: the config's, ago)")
@@ -60,3 +71,7 @@ def average_parser() -> argparse.ArgumentParser:
                    help="change a post-processing default of the output, e.g. post.mirror_pass=true (repeatable)")
     add_version(p)
     return p
+
+
+def check_train_options(args: argparse.Namespace) -> None:
+    check_ranges(args, TRAIN_RANGES)

@@ -57,7 +57,7 @@ from .data import FrameDataset, build_gt_database, collate
 from .eval.score import score_frames
 from .losses import detection_losses
 from .model import AgoPointPillars
-from .options import SCHEDULES, train_parser
+from .options import SCHEDULES, check_train_options, train_parser
 from .plots import plot_losses
 from .eval.predict import EVAL_SCORE_THRESHOLD, load_gt_frames, predict_dataset
 from .targets import ASSIGNERS
@@ -436,6 +436,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def run_parsed(args) -> int:
     try:
+        check_train_options(args)
         if args.device == "cuda" and not torch.cuda.is_available():
             raise AgoppError("--device cuda: no CUDA device is available to torch")
         cfg, tcfg, ckpt, init_weights = configs_from_args(args)

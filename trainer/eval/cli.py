@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Sequence
 
 from agopp.runtime.config import add_post_switches, post_from_args, post_switches_given
-from agopp.runtime.console import add_version, is_torch_missing, needs_torch
+from agopp.runtime.console import add_version, check_ranges, is_torch_missing, needs_torch, ranges_help
 from agopp.runtime.errors import AgoppError
 from agopp.runtime.formats.atomic import write_text_atomic
 from agopp.runtime.model_files import SHIPPED_CHECKPOINT
@@ -20,9 +20,12 @@ from .score import load_split, score_frames
 from .slices import format_slices, score_slices, slices_json
 
 
+EVAL_RANGES = (("--bootstrap", 0, True, None), ("--bootstrap-seed", 0, True, None))
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="agopp-eval", description="KITTI R40 AP of predictions on a dataset split, "
-                                "as DATASET.md's 'How predictions are scored'.")
+                                "as DATASET.md's 'How predictions are scored'.", epilog=ranges_help(EVAL_RANGES))
     p.add_argument("--data", required=True, type=Path, help="dataset ROOT (ImageSets/, training/)")
     p.add_argument("--split", default="test", help="ImageSets/<split>.txt (default: test)")
     p.add_argument("--pred", type=Path, help="folder of prediction files ID.txt (16 fields)")
@@ -69,6 +72,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         for flag in post_switches_given(args):
             if args.model is None:
                 raise AgoppError(f"{flag} applies to --model only (prediction files are scored as they are)")
+        check_ranges(args, EVAL_RANGES)
         if args.bootstrap and args.bootstrap < 2:
             raise AgoppError(f"--bootstrap needs at least 2 draws, got {args.bootstrap}")
         if args.compare_pred is not None and (args.pred is None or not args.bootstrap):

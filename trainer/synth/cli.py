@@ -13,7 +13,7 @@ import time
 from collections import Counter
 from pathlib import Path
 
-from agopp.runtime.console import add_version
+from agopp.runtime.console import add_version, check_ranges, ranges_help
 from agopp.runtime.errors import AgoppError
 from agopp.runtime.sources.live import parse_resolution
 
@@ -21,10 +21,15 @@ from .cameras import CAMERAS, camera_by_name
 from .scenario import SCENARIOS, TREE_KINDS, make_scenario
 
 
+# (option, lowest, lowest allowed itself?, highest): checked before the output folder is looked at
+SYNTH_RANGES = (("--frames", 1, True, None), ("--seed", 0, True, None), ("--workers", 1, True, None))
+
+
 def _generate_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="agopp-synth", description="Simulate labelled orchard depth frames.",
                                 epilog="agopp-synth preview ROOT [--frames IDS] [--out DIR]: depth images with the "
-                                       "projected boxes and a bird's-eye view, as PNGs (agopp-synth preview --help)")
+                                       "projected boxes and a bird's-eye view, as PNGs (agopp-synth preview --help). "
+                                       + ranges_help(SYNTH_RANGES))
     p.add_argument("--out", required=True, help="dataset root to write (DATASET.md layout): a new or empty folder, "
                                                 "unless --overwrite")
     p.add_argument("--overwrite", action="store_true",
@@ -79,6 +84,7 @@ def _run_generate(argv: list[str]) -> int:
     from .generate import generate_dataset, parse_split
 
     args = _generate_parser().parse_args(argv)
+    check_ranges(args, SYNTH_RANGES)
     check_out_folder(Path(args.out), args.overwrite)
     camera = camera_by_name(args.camera)
     if args.resolution:
