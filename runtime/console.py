@@ -20,6 +20,7 @@ import math
 import sys
 import time
 from importlib import metadata
+from pathlib import Path
 
 TRAIN_EXTRA = "agopp[train]"
 PROGRESS_EVERY_N = 100
@@ -152,10 +153,23 @@ def progress(iterable=None, total=None, desc=None, unit="it", disable: bool = Fa
     return LineProgress(iterable, total, desc, unit, stream)
 
 
+def is_numba_cached(kernel) -> bool | None:
+    """Whether numba's on-disk cache already holds a compiled `@njit(cache=True)` kernel (its index
+    file <module>.<name>-<line>.pyXY.nbi in the kernel's cache folder), so a caller can say so before
+    a cold first run spends its seconds compiling. None when numba gives no cache path (caching or
+    the JIT off). The module that owns the kernel asks (pipeline/backproject.py, trainer/synth/render.py)."""
+    path = getattr(getattr(kernel, "_cache", None), "cache_path", None)
+    py_func = getattr(kernel, "py_func", None)
+    if path is None or py_func is None:
+        return None
+    prefix = f"{py_func.__module__.rsplit('.', 1)[-1]}.{py_func.__qualname__}-"
+    return any(p.name.startswith(prefix) for p in Path(path).glob("*.nbi"))
+
+
 def notice_first_compile(kernels_cached: bool | None, quiet: bool = False) -> bool:
     """One stderr line before the kernels compile on a cold numba cache (a first run is silent
-    for about 20 s otherwise); kernels_cached from pipeline.backproject.kernel_is_cached (None:
-    cannot tell, no line). True when the line was printed."""
+    for about 20 s otherwise); kernels_cached from is_numba_cached (None: cannot tell, no line).
+    True when the line was printed."""
     if quiet or kernels_cached is not False:
         return False
     print("compiling kernels, about 20 s, once (numba caches them for later runs)", file=sys.stderr, flush=True)

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from ..console import is_numba_cached
 from ..geometry.frames import A_RECT_FROM_VEHICLE, Intrinsics, Mount, R_tilt
 
 
@@ -153,14 +154,8 @@ def backproject_within_capacity(depth: np.ndarray, intrinsics: Intrinsics, depth
         stride += 1
 
 
+
 def kernel_is_cached() -> bool | None:
     """Whether numba's on-disk cache already holds the back-projection kernel (the first of the
-    Detector's kernels to compile; all compile together in warm_up), so a caller can say before a
-    cold first run's ~20 s of compiling. None when numba gives no cache path (caching off)."""
-    from pathlib import Path
-
-    path = getattr(getattr(_backproject_kernel, "_cache", None), "cache_path", None)
-    if path is None:
-        return None
-    name = f"{__name__.rsplit('.', 1)[-1]}.{_backproject_kernel.py_func.__qualname__}-"
-    return any(p.name.startswith(name) and p.suffix == ".nbi" for p in Path(path).glob("*.nbi"))
+    Detector's kernels to compile; all compile together in warm_up): console.is_numba_cached."""
+    return is_numba_cached(_backproject_kernel)

@@ -110,3 +110,20 @@ def test_agopp_run_stderr_by_terminal_and_cache(tmp_path):
     with open(err_path, "w") as err:
         r = agopp_run(args + ["--quiet"], err, {"NUMBA_CACHE_DIR": str(tmp_path / "cold_cache")})
     assert r.returncode == 0 and err_path.read_text().splitlines()[0].startswith("8 frames, ")
+
+
+def test_is_numba_cached_follows_the_cache_on_disk(tmp_path):
+    """A real kernel in a fresh cache folder: not cached before its first call, cached after, and
+    still cached in a new process (what the first-run notice asks)."""
+    (tmp_path / "kernels_here.py").write_text(
+        "from numba import njit\n\n@njit(cache=True)\ndef _twice(x):\n    return 2 * x\n")
+    code = ("import sys; sys.path.insert(0, sys.argv[1]); import kernels_here as k; "
+            "from agopp.runtime.console import is_numba_cached; before = is_numba_cached(k._twice); "
+            "k._twice(3); print(before, is_numba_cached(k._twice))")
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
+    first = subprocess.run([sys.executable, "-c", code, str(tmp_path)], capture_output=True, text=True, env=env)
+    second = subprocess.run([sys.executable, "-c", code, str(tmp_path)], capture_output=True, text=True, env=env)
+    assert (first.stdout, second.stdout) == ("False True\n", "True True\n"), first.stderr + second.stderr
+    from agopp.runtime.console import is_numba_cached
+
+    assert is_numba_cached(len) is None  # not a numba kernel: cannot tell

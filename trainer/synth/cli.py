@@ -13,7 +13,7 @@ import time
 from collections import Counter
 from pathlib import Path
 
-from agopp.runtime.console import add_version, check_ranges, ranges_help
+from agopp.runtime.console import add_version, check_ranges, notice_first_compile, ranges_help
 from agopp.runtime.errors import AgoppError
 from agopp.runtime.sources.live import parse_resolution
 
@@ -92,6 +92,9 @@ def _run_generate(argv: list[str]) -> int:
     split = parse_split(args.split)
     scenario = make_scenario(args.scenario, args.tree_kinds, args.exclude_tree_kinds, args.cameras,
                              args.exclude_cameras, args.mount_height, args.mount_pitch, tuple(sorted(CAMERAS)))
+    from .render import kernel_is_cached
+
+    notice_first_compile(kernel_is_cached(), args.quiet)
     t0 = time.perf_counter()
     summaries = generate_dataset(args.out, args.frames, args.seed, camera, split, args.workers, args.velodyne,
                                  progress=not args.quiet, scenario=scenario)

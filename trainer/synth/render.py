@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit, prange
 
+from agopp.runtime.console import is_numba_cached
 from agopp.runtime.pipeline.backproject import vehicle_from_optical_matrix
 from agopp.runtime.geometry.frames import Intrinsics, Mount
 from agopp.runtime.formats.kitti import Calib
@@ -294,3 +295,9 @@ def render(packed: PackedScene, intrinsics: Intrinsics, mount: Mount, width: int
                    packed.albedo, MATERIAL_BGR, np.asarray(lighting.sun_dir, dtype=np.float64),
                    float(lighting.sun_strength), TILE, out.depth_m, out.object_id, out.material, out.shade, out.albedo)
     return out
+
+
+def kernel_is_cached() -> bool | None:
+    """Whether numba's on-disk cache already holds the render kernel (agopp-synth says so before a
+    cold first run compiles it, about 15 s): console.is_numba_cached."""
+    return is_numba_cached(_render_kernel)
