@@ -58,7 +58,8 @@ EPILOG = """exit status:
 ranges (checked before anything opens; outside: one `error:` line naming the option, exit 2):
   --score-threshold within [0, 1]; --threads, --pixel-stride, --max-frames, --mount-frames >= 1;
   --fps, --video-fps > 0; --resolution at most 4096 a side; --mount height in (0, 10] m, pitch,
-  roll, yaw within +-90 degrees, each key once."""
+  roll, yaw within +-90 degrees, each key once; --snapshot-frames within the run's frames where
+  its length is known (a replay, or --max-frames)."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -173,6 +174,19 @@ def parse_snapshot_frames(text: str) -> set[int] | None:
     if not indices or min(indices) < 0:
         raise AgoppError(f"--snapshot-frames {text!r}: expected frame indices >= 0")
     return indices
+
+
+def check_snapshot_frames(args: argparse.Namespace, source) -> None:
+    """--snapshot-frames past the run's last frame would write nothing without a word: refused where
+    the run's length is known (a replay without --loop, or with --max-frames)."""
+    if not args.snapshot:
+        return
+    indices = parse_snapshot_frames(args.snapshot_frames)
+    n = args.max_frames if args.loop or source.kind == "camera" else \
+        min(len(source), args.max_frames or len(source))
+    if indices is not None and n is not None and max(indices) >= n:
+        raise AgoppError(f"--snapshot-frames {args.snapshot_frames!r}: frame {max(indices)} is past the run's last "
+                         f"frame ({n} frames, from 0)")
 
 
 def open_source(args: argparse.Namespace, mount):
@@ -291,6 +305,7 @@ def run(args: argparse.Namespace, stop: StopSignals | None = None) -> int:
 def _run(args, source, mount, stop: StopSignals) -> int:
     if args.kitti_out and source.kind != "dataset":
         raise AgoppError("--kitti-out needs a dataset replay (frame ids and calibs to write per frame)")
+    check_snapshot_frames(args, source)
     detector = make_detector(args)
     names = detector.config.classes
     g = detector.config.grid

@@ -6,9 +6,11 @@ import argparse
 
 import pytest
 
-from agopp.runtime.cli import build_parser, check_options, main
+from agopp.runtime.cli import build_parser, check_options, check_snapshot_frames, main
 from agopp.runtime.geometry.frames import Mount
+from agopp.runtime.model_files import SAMPLE_DIR
 from agopp.runtime.sources.mount_file import parse_mount_argument
+from agopp.runtime.sources.replay import open_replay
 
 BAD = [
     (["--max-frames", "-1"], "--max-frames must be >= 1, got -1"),
@@ -37,6 +39,13 @@ BAD = [
     (["--mount", "height=1.2,height=1.5"], "--mount 'height=1.2,height=1.5': height given twice"),
     (["--vehicle", "track=0"], "--vehicle 'track=0': track_m must be a finite number > 0"),
     (["--snapshot", "shots", "--snapshot-frames", "-1"], "--snapshot-frames '-1': expected frame indices >= 0"),
+    # the sample has 8 frames: a snapshot past them would be written never, without a word
+    (["--snapshot", "shots", "--snapshot-frames", "8"],
+     "--snapshot-frames '8': frame 8 is past the run's last frame (8 frames, from 0)"),
+    (["--snapshot", "shots", "--snapshot-frames", "0,100", "--max-frames", "3"],
+     "--snapshot-frames '0,100': frame 100 is past the run's last frame (3 frames, from 0)"),
+    (["--snapshot", "shots", "--loop", "--max-frames", "20", "--snapshot-frames", "20"],
+     "--snapshot-frames '20': frame 20 is past the run's last frame (20 frames, from 0)"),
 ]
 
 
@@ -63,6 +72,14 @@ def test_the_edges_of_each_range_are_accepted():
     check_options(args_of("--score-threshold", "1", "--resolution", "4096x4096"))
     assert parse_mount_argument("height=10,pitch=90,roll=-90,yaw=90") == Mount(10.0, 90.0, -90.0, 90.0)
     assert parse_mount_argument("height=0.001,pitch=-90") == Mount(0.001, -90.0, 0.0, 0.0)
+
+
+def test_snapshot_frames_within_the_run_are_accepted():
+    sample = open_replay(SAMPLE_DIR)
+    check_snapshot_frames(args_of("--snapshot", "s", "--snapshot-frames", "0,7"), sample)
+    check_snapshot_frames(args_of("--snapshot", "s", "--snapshot-frames", "all"), sample)
+    check_snapshot_frames(args_of("--snapshot", "s", "--loop", "--snapshot-frames", "100"), sample)  # no end
+    check_snapshot_frames(args_of("--snapshot", "s", "--loop", "--max-frames", "20", "--snapshot-frames", "19"), sample)
 
 
 def test_a_mount_file_out_of_range_is_refused_too(tmp_path, capsys):
