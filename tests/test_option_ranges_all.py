@@ -58,3 +58,17 @@ def test_good_edges_pass_the_range_check(tmp_path, capsys):
     check_ranges(train_parser().parse_args(["--data", "D", "--out", "O", "--workers", "0", "--lr", "1e-9"]),
                  TRAIN_RANGES)
     check_ranges(build_parser().parse_args(["--data", "D", "--pred", "P", "--bootstrap", "0"]), EVAL_RANGES)
+
+
+def test_train_help_states_the_train_configs_defaults():
+    """options.py has no torch, so it cannot read TrainConfig: the defaults its help states are
+    checked against TrainConfig here."""
+    pytest.importorskip("torch")
+    from agopp.trainer.options import train_parser
+    from agopp.trainer.train import TrainConfig
+
+    helps = {a.dest: a.help for a in train_parser()._actions}
+    cfg = TrainConfig()
+    for field in ("epochs", "batch_size", "lr", "schedule", "seed"):
+        assert helps[field].endswith(f"(default {getattr(cfg, field):g})" if field != "schedule"
+                                     else f"(default {cfg.schedule})"), field

@@ -35,10 +35,11 @@ def train_parser() -> argparse.ArgumentParser:
                    help="override a model config field, e.g. grid.pillar_size_m=0.1 (repeatable)")
     p.add_argument("--train-set", action="append", default=[], metavar="FIELD=VALUE",
                    help="override a training field, e.g. augment.rotation_max_deg=10 or assigner=rotated")
-    p.add_argument("--epochs", type=int)
-    p.add_argument("--batch-size", type=int)
-    p.add_argument("--lr", type=float)
-    p.add_argument("--schedule", choices=SCHEDULES)
+    # no argparse defaults here: a value left out comes from TrainConfig (or, on --resume, the run's own)
+    p.add_argument("--epochs", type=int, help="epochs to train (default 80)")
+    p.add_argument("--batch-size", type=int, help="frames per batch and rank (default 4)")
+    p.add_argument("--lr", type=float, help="peak learning rate of AdamW (default 3e-4)")
+    p.add_argument("--schedule", choices=SCHEDULES, help="learning-rate schedule, stepped every batch (default onecycle)")
     p.add_argument("--workers", type=int, help="data-loading processes per rank (default 2)")
     p.add_argument("--eval-every", type=int, help="score the val split every E epochs (and after the last)")
     p.add_argument("--max-frames", type=int, help="use only the first N frames of the train split")
@@ -46,7 +47,7 @@ def train_parser() -> argparse.ArgumentParser:
                    help="read training/velodyne/ID.bin where present instead of back-projecting the depth "
                    "(the cache must have been written at the config's grid.pixel_stride to match the runtime)")
     p.add_argument("--no-augment", action="store_true", help="no flips, rotations, scaling or pasted objects")
-    p.add_argument("--seed", type=int)
+    p.add_argument("--seed", type=int, help="seed of data order, augmentation and initial weights (default 0)")
     p.add_argument("--resume", action="store_true", help="continue RUN/model.pth with its configs and state")
     p.add_argument("--init-from", type=Path, metavar="PTH",
                    help="start from another run's weights (same model config) with a fresh optimizer and schedule")
@@ -55,7 +56,7 @@ def train_parser() -> argparse.ArgumentParser:
                    "output convs when the anchors per cell change), leave the rest initialised")
     p.add_argument("--keep-epochs", action="store_true",
                    help="also keep each epoch's weights as RUN/epoch_NNN.pth (to average them with agopp-average)")
-    p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
+    p.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="where to train (default cpu)")
     p.add_argument("--quiet", "--no-progress", dest="no_progress", action="store_true",
                    help="no progress bars (or progress lines, where stderr is not a terminal)")
     add_version(p)

@@ -50,7 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True, type=Path, help="ROOT/training/label_2")
     s.add_argument("--image-size", help="WxH of the depth image (default: read from ROOT/training/depth/)")
     c = sub.add_parser("check", parents=[quiet], help="validate a dataset against DATASET.md, file by file")
-    c.add_argument("root", type=Path)
+    c.add_argument("root", type=Path, help="dataset ROOT (ImageSets/, training/)")
     m = sub.add_parser("merge", parents=[quiet], help="several dataset roots as one: frames renumbered in order, splits joined")
     m.add_argument("roots", nargs="+", type=Path, help="dataset ROOTs, in the order their frames are numbered")
     m.add_argument("--out", required=True, type=Path, help="the merged ROOT to write (must not exist)")
@@ -58,7 +58,7 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--names", metavar="N1,N2,...",
                    help="one name per root: also write each root's splits alone as ImageSets/NAME_SPLIT.txt")
     a = sub.add_parser("anchors", parents=[quiet], help="anchor sizes per class by k-means on the training labels' (l, w, h)")
-    a.add_argument("root", type=Path)
+    a.add_argument("root", type=Path, help="dataset ROOT whose training labels are clustered")
     a.add_argument("--per-class", default="3", metavar="N|N1,N2",
                    help="sizes per class: one count, or one per class in the config's order (default 3)")
     a.add_argument("--split", default="train", help="ImageSets/<split>.txt whose labels are clustered (default train)")

@@ -38,7 +38,8 @@ def _generate_parser() -> argparse.ArgumentParser:
                         "frames under training/, outside the new ImageSets)")
     p.add_argument("--frames", type=int, required=True, help="number of frames")
     p.add_argument("--seed", type=int, required=True, help="frame i is drawn from (seed, i)")
-    p.add_argument("--camera", default="gemini335l", choices=sorted(CAMERAS))
+    p.add_argument("--camera", default="gemini335l", choices=sorted(CAMERAS),
+                   help="classic: the sensor simulated (default gemini335l, 848x480)")
     p.add_argument("--resolution", metavar="WxH", help="render at this size instead of the camera's own "
                    "(same field of view; e.g. 1280x800, the Gemini 335L's other depth mode)")
     p.add_argument("--split", default="8:1:1", help="train:val:test ratios, frames in order (default 8:1:1)")
