@@ -70,5 +70,6 @@ def test_train_help_states_the_train_configs_defaults():
     helps = {a.dest: a.help for a in train_parser()._actions}
     cfg = TrainConfig()
     for field in ("epochs", "batch_size", "lr", "schedule", "seed"):
-        assert helps[field].endswith(f"(default {getattr(cfg, field):g})" if field != "schedule"
-                                     else f"(default {cfg.schedule})"), field
+        stated = helps[field].rsplit("(default ", 1)[1].rstrip(")")
+        want = getattr(cfg, field)
+        assert (float(stated) == want) if field != "schedule" else (stated == want), field
