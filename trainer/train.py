@@ -62,6 +62,7 @@ from .model import AgoPointPillars
 from .plots import plot_losses
 from .eval.predict import EVAL_SCORE_THRESHOLD, load_gt_frames, predict_dataset
 from .targets import ASSIGNERS
+from .widen_head import head_anchors_differ, widen_head
 
 SCHEDULES = ("onecycle", "cosine")
 # Fields a resumed run may change: they do not alter what is computed.
@@ -134,11 +135,15 @@ class InitWeights:
     epochs: int  # epochs the source run had completed
     # --init-partial: "name (source shape -> model shape)" of each tensor left initialised
     skipped: tuple[str, ...] | None = None
+    # --init-partial into other anchors: the head tensors built by widen_head from the source's
+    widened: tuple[str, ...] = ()
 
     def provenance(self) -> dict:
         d = {"path": self.path, "epochs": self.epochs}
         if self.skipped is not None:
             d["skipped"] = list(self.skipped)
+        if self.widened:
+            d["widened"] = list(self.widened)
         return d
 
 
@@ -167,14 +172,22 @@ def read_init_weights(path: Path, cfg_from_args: Callable[[ModelConfig], ModelCo
     checkpoint's model config with the command line's changes (--config, --set, --variant),
     which may change anything but the shapes of the weights (a fine-tune may, say, switch off
     the intensity input; it may not widen a layer). With `partial` the shapes may change too:
-    the tensors that fit are loaded, the others (say the head's output convs when the number
-    of anchors changes) start as a fresh model's; see partial_weights."""
+    the tensors that fit are loaded, the others start as a fresh model's (see partial_weights),
+    but for the head's output convs when only the anchors changed, which are widened from the
+    source's (widen_head.py) so the run starts from the source's detections."""
     ckpt, saved_cfg = read_model_checkpoint(path)
     cfg = cfg_from_args(saved_cfg)
     target = AgoPointPillars(cfg).state_dict()
     if partial:
-        fit, skipped, _ = partial_weights(ckpt["model"], target, str(path))
-        return cfg, InitWeights(fit, str(path), int(ckpt.get("epoch", 0)), skipped)
+        source = dict(ckpt["model"])
+        widened: tuple[str, ...] = ()
+        if head_anchors_differ(saved_cfg, cfg) and tuple(saved_cfg.classes) == tuple(cfg.classes):
+            # new anchor sizes: the head starts as the source's, copied per size (widen_head.py)
+            head = widen_head(ckpt["model"], saved_cfg, cfg)
+            source.update(head)
+            widened = tuple(head)
+        fit, skipped, _ = partial_weights(source, target, str(path))
+        return cfg, InitWeights(fit, str(path), int(ckpt.get("epoch", 0)), skipped, widened)
     want = {k: tuple(v.shape) for k, v in target.items()}
     have = {k: tuple(v.shape) for k, v in ckpt["model"].items()}
     if want != have:
@@ -401,8 +414,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--init-from", type=Path, metavar="PTH",
                    help="start from another run's weights (same model config) with a fresh optimizer and schedule")
     p.add_argument("--init-partial", action="store_true",
-                   help="with --init-from: load the tensors whose name and shape fit (e.g. all but the head's "
-                   "output convs when the anchors per cell change), leave the rest initialised")
+                   help="with --init-from: load the tensors whose name and shape fit and leave the rest initialised; "
+                   "when only the anchors change (agopp-dataset anchors --out), the head's output convs are widened: "
+                   "each new anchor starts as its class's nearest source anchor, decoding to the same box")
     p.add_argument("--keep-epochs", action="store_true",
                    help="also keep each epoch's weights as RUN/epoch_NNN.pth (to average them with agopp-average)")
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
@@ -462,6 +476,10 @@ def configs_from_args(args) -> tuple[ModelConfig, TrainConfig, dict | None, Init
         if partial:
             print(f"--init-partial: loaded {len(weights.state_dict)} tensors of {init_from}; left initialised "
                   f"{len(weights.skipped)}: {', '.join(weights.skipped) or 'none'}", file=sys.stderr)
+            if weights.widened:
+                print(f"--init-partial: the head's output convs widened to {cfg.n_anchors_per_cell} anchors per "
+                      "cell, each a copy of its class's nearest source anchor that decodes to the same box",
+                      file=sys.stderr)
         return cfg, tcfg, None, weights
     return model_config(ModelConfig()), tcfg, None, None
 

@@ -198,10 +198,11 @@ def test_init_from_starts_with_the_source_weights_and_a_fresh_schedule(tiny_data
     assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
 
 
-def test_init_partial_loads_what_fits_and_leaves_the_head_initialised(tiny_dataset, tmp_path, capsys):
+def test_init_partial_loads_what_fits_and_widens_the_head(tiny_dataset, tmp_path, capsys):
     import dataclasses
 
     from agopp.trainer.model import AgoPointPillars
+    from agopp.trainer.widen_head import widen_head
 
     cfg = tiny_model_config()
     run_training(tiny_dataset, tmp_path / "src", cfg, tiny_train_config(epochs=1, augment=None), progress=False)
@@ -218,25 +219,29 @@ def test_init_partial_loads_what_fits_and_leaves_the_head_initialised(tiny_datas
     assert main(args + ["--out", str(tmp_path / "x")]) == 2  # without --init-partial: refused as before
     assert "--init-partial loads the tensors that do" in capsys.readouterr().err
     assert main(args + ["--init-partial", "--out", str(tmp_path / "warm")]) == 0
-    line = capsys.readouterr().err.strip().splitlines()[-1]
+    err = capsys.readouterr().err.strip().splitlines()
     head = ("backbone_head.conv_cls.weight", "backbone_head.conv_cls.bias", "backbone_head.conv_box.weight",
             "backbone_head.conv_box.bias", "backbone_head.conv_dir.weight", "backbone_head.conv_dir.bias")
     n_src = len(src["model"])
-    assert line.startswith(f"--init-partial: loaded {n_src - 6} tensors of {tmp_path / 'src' / 'model.pth'}; "
-                           "left initialised 6: backbone_head.conv_cls.weight ((8, 48, 1, 1) -> (16, 48, 1, 1))")
+    assert f"--init-partial: loaded {n_src} tensors of {tmp_path / 'src' / 'model.pth'}; left initialised 0: none" in err
+    assert ("--init-partial: the head's output convs widened to 8 anchors per cell, each a copy of its class's "
+            "nearest source anchor that decodes to the same box") in err
     warm = read_checkpoint(tmp_path / "warm" / "model.pth")
     assert ModelConfig.from_dict(warm["config"]) == two
     assert warm["epoch"] == 1 and len(warm["history"]) == 1 and np.isfinite(warm["history"][0]["loss_total"])
     assert warm["init_from"]["path"] == str(tmp_path / "src" / "model.pth") and warm["init_from"]["epochs"] == 1
-    assert [s.split(" ")[0] for s in warm["init_from"]["skipped"]] == list(head)
+    assert warm["init_from"]["skipped"] == [] and warm["init_from"]["widened"] == list(head)
     # every weight but the head's output convs is the source's (an lr of 1e-12 moves nothing
     # measurably; BatchNorm's running statistics do move with the step's batch)
     weights = [k for k, v in src["model"].items() if v.dtype.is_floating_point and "running" not in k]
     assert max(float((warm["model"][k] - src["model"][k]).abs().max()) for k in weights if k not in head) < 1e-8
-    # and the head's are a fresh model's under the run's seed, not copies of anything
+    # and the head's are the source's widened (tests/trainer/test_widen_head.py checks the widening
+    # itself), not a fresh model's
+    widened = widen_head(src["model"], cfg, two)
+    assert max(float((warm["model"][k] - widened[k]).abs().max()) for k in head) < 1e-8
     torch.manual_seed(0)
     fresh = AgoPointPillars(two).state_dict()
-    assert max(float((warm["model"][k] - fresh[k]).abs().max()) for k in head) < 1e-8
+    assert min(float((warm["model"][k] - fresh[k]).abs().max()) for k in head) > 1e-4
     assert warm["model"]["backbone_head.conv_cls.weight"].shape == (16, 48, 1, 1)
     # refusals: a model the source hardly fills, and --init-partial without --init-from
     assert main(args + ["--init-partial", "--out", str(tmp_path / "y"), "--set", "network.layer_channels=[24,48,96]",
