@@ -7,13 +7,15 @@ off, the low threshold agopp-eval scores at). Each predicted Pothole box's depre
 are measured once in the runtime's own cloud of its frame (runtime/post/pothole_gate.py, at
 the frame's pixel stride); then, for every (min depression, noise factor) pair, the boxes the gate
 would drop are dropped and the split is scored (mAP, Pothole 3D and BEV AP@0.5), beside the number
-of Pothole boxes left. The shipped setting was chosen on the val split this way
+of Pothole boxes left and the false Pothole boxes per frame at the deployment threshold --min-score
+(as benchmarks/field_checks.py counts them: farther than FALSE_POTHOLE_M from every true one). The shipped setting was chosen on the val split this way
 (docs/generalization.md).
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
@@ -26,6 +28,7 @@ from agopp.runtime.post.pothole_gate import DEPRESSION_PERCENTILE, RING_R, gate_
 from agopp.runtime.sources.replay import open_replay
 from agopp.trainer.eval.score import FrameBoxes, load_split, score_frames
 
+from .field_checks import FALSE_POTHOLE_M, nearest_distances
 from .report import emit_json
 
 MIN_DEPRESSIONS_M = (0.0, 0.01, 0.02, 0.03, 0.04, 0.05)
@@ -55,15 +58,31 @@ def gated(preds, measured, min_depression_m: float, noise_factor: float) -> list
     return frames
 
 
+def false_potholes_per_frame(gts, frames, min_score: float) -> float:
+    """Predicted Potholes scoring at least min_score farther than FALSE_POTHOLE_M from every true
+    Pothole, per frame."""
+    n_false = 0
+    for gt, pred in zip(gts, frames):
+        is_box = (np.array(pred.types, dtype=object) == "Pothole") & (pred.scores >= min_score)
+        gt_types = np.array(gt.types, dtype=object)
+        true = gt.boxes[gt_types == "Pothole"] if len(gt_types) else np.zeros((0, 7))
+        n_false += int((nearest_distances(pred.boxes[is_box], true) > FALSE_POTHOLE_M).sum())
+    return n_false / max(len(frames), 1)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks.pothole_gate", description=__doc__.split("\n\n")[0])
     p.add_argument("--data", required=True, type=Path)
     p.add_argument("--split", default="val")
     p.add_argument("--pred", required=True, type=Path, help="agopp-run --no-pothole-gate --kitti-out folder")
     p.add_argument("--model", type=Path, default=DEFAULT_MODEL_DIR, help="model whose grid back-projects the cloud")
+    p.add_argument("--min-score", type=float, default=0.3,
+                   help="deployment threshold at which false Potholes are counted (default 0.3)")
     p.add_argument("--json", help="also write the figures here")
     args = p.parse_args(argv)
     try:
+        if not (math.isfinite(args.min_score) and 0.0 <= args.min_score <= 1.0):
+            raise AgoppError(f"--min-score must be in [0, 1], got {args.min_score}")
         gts, preds = load_split(args.data, args.split, args.pred, progress=False)
         measured = measured_depressions(args.data, args.split, preds, args.model)
         rows = []
@@ -74,7 +93,8 @@ def main(argv=None) -> int:
                 pot = r.classes["Pothole"].ap
                 rows.append({"min_depression_m": min_d, "noise_factor": k, "mAP": round(r.mAP, 2),
                              "pothole_3d@0.5": round(pot["3d@0.5"], 2), "pothole_bev@0.5": round(pot["bev@0.5"], 2),
-                             "n_pothole_boxes": sum(t == "Pothole" for f in frames for t in f.types)})
+                             "n_pothole_boxes": sum(t == "Pothole" for f in frames for t in f.types),
+                             "false_potholes_per_frame": round(false_potholes_per_frame(gts, frames, args.min_score), 4)})
     except AgoppError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -305,3 +305,11 @@ def test_pothole_gate_benchmark_scores_each_setting_as_the_scorer_does(tmp_path)
     assert off["mAP"] == want["mAP"] and off["pothole_3d@0.5"] == want["Pothole"]["3d@0.5"]
     counts = [r["n_pothole_boxes"] for r in rows if r["noise_factor"] == 0.0]
     assert counts == sorted(counts, reverse=True) and counts[0] > counts[-1]
+    # the gate off counts false Potholes as the field checks do on the same files
+    from benchmarks.field_checks import main as field_main
+    assert field_main(["--data", str(SAMPLE), "--split", "train", "--pred", str(pred), "--min-score", "0.3",
+                       "--json", str(tmp_path / "f.json")]) == 0
+    field = json.loads((tmp_path / "f.json").read_text())
+    assert off["false_potholes_per_frame"] == field["false_potholes_per_frame"]
+    false = [r["false_potholes_per_frame"] for r in rows if r["noise_factor"] == 0.0]
+    assert false == sorted(false, reverse=True)
