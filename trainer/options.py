@@ -52,8 +52,9 @@ def train_parser() -> argparse.ArgumentParser:
     p.add_argument("--init-from", type=Path, metavar="PTH",
                    help="start from another run's weights (same model config) with a fresh optimizer and schedule")
     p.add_argument("--init-partial", action="store_true",
-                   help="with --init-from: load the tensors whose name and shape fit (e.g. all but the head's "
-                   "output convs when the anchors per cell change), leave the rest initialised")
+                   help="with --init-from: load the tensors whose name and shape fit and leave the rest initialised; "
+                   "when only the anchors change (agopp-dataset anchors --out), the head's output convs are widened: "
+                   "each new anchor starts as its class's nearest source anchor, decoding to the same box")
     p.add_argument("--keep-epochs", action="store_true",
                    help="also keep each epoch's weights as RUN/epoch_NNN.pth (to average them with agopp-average)")
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="where to train (default cpu)")

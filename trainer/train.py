@@ -61,6 +61,7 @@ from .options import SCHEDULES, check_train_options, train_parser
 from .plots import plot_losses
 from .eval.predict import EVAL_SCORE_THRESHOLD, load_gt_frames, predict_dataset
 from .targets import ASSIGNERS
+from .widen_head import head_anchors_differ, widen_head
 
 # Fields a resumed run may change: they do not alter what is computed.
 RESUMABLE_CHANGES = ("workers", "eval_every")
@@ -132,11 +133,15 @@ class InitWeights:
     epochs: int  # epochs the source run had completed
     # --init-partial: "name (source shape -> model shape)" of each tensor left initialised
     skipped: tuple[str, ...] | None = None
+    # --init-partial into other anchors: the head tensors built by widen_head from the source's
+    widened: tuple[str, ...] = ()
 
     def provenance(self) -> dict:
         d = {"path": self.path, "epochs": self.epochs}
         if self.skipped is not None:
             d["skipped"] = list(self.skipped)
+        if self.widened:
+            d["widened"] = list(self.widened)
         return d
 
 
@@ -165,14 +170,22 @@ def read_init_weights(path: Path, cfg_from_args: Callable[[ModelConfig], ModelCo
     checkpoint's model config with the command line's changes (--config, --set, --variant),
     which may change anything but the shapes of the weights (a fine-tune may, say, switch off
     the intensity input; it may not widen a layer). With `partial` the shapes may change too:
-    the tensors that fit are loaded, the others (say the head's output convs when the number
-    of anchors changes) start as a fresh model's; see partial_weights."""
+    the tensors that fit are loaded, the others start as a fresh model's (see partial_weights),
+    but for the head's output convs when only the anchors changed, which are widened from the
+    source's (widen_head.py) so the run starts from the source's detections."""
     ckpt, saved_cfg = read_model_checkpoint(path)
     cfg = cfg_from_args(saved_cfg)
     target = AgoPointPillars(cfg).state_dict()
     if partial:
-        fit, skipped, _ = partial_weights(ckpt["model"], target, str(path))
-        return cfg, InitWeights(fit, str(path), int(ckpt.get("epoch", 0)), skipped)
+        source = dict(ckpt["model"])
+        widened: tuple[str, ...] = ()
+        if head_anchors_differ(saved_cfg, cfg) and tuple(saved_cfg.classes) == tuple(cfg.classes):
+            # new anchor sizes: the head starts as the source's, copied per size (widen_head.py)
+            head = widen_head(ckpt["model"], saved_cfg, cfg)
+            source.update(head)
+            widened = tuple(head)
+        fit, skipped, _ = partial_weights(source, target, str(path))
+        return cfg, InitWeights(fit, str(path), int(ckpt.get("epoch", 0)), skipped, widened)
     want = {k: tuple(v.shape) for k, v in target.items()}
     have = {k: tuple(v.shape) for k, v in ckpt["model"].items()}
     if want != have:
@@ -424,6 +437,10 @@ def configs_from_args(args) -> tuple[ModelConfig, TrainConfig, dict | None, Init
         if partial:
             print(f"--init-partial: loaded {len(weights.state_dict)} tensors of {init_from}; left initialised "
                   f"{len(weights.skipped)}: {', '.join(weights.skipped) or 'none'}", file=sys.stderr)
+            if weights.widened:
+                print(f"--init-partial: the head's output convs widened to {cfg.n_anchors_per_cell} anchors per "
+                      "cell, each a copy of its class's nearest source anchor that decodes to the same box",
+                      file=sys.stderr)
         return cfg, tcfg, None, weights
     return model_config(ModelConfig()), tcfg, None, None
 
