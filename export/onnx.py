@@ -3,9 +3,12 @@ onnxruntime against PyTorch (agopp-export is export/cli.py).
 
 The two submodules are exported as they are, no graph surgery: `model.pillar_net`
 (features (P, M, F), n_points (P,) -> pillar_vectors (P, C), P the only dynamic axis) and
-`model.backbone_head` (pseudo_image (1, C, ny, nx) -> cls, box, dir). The exporter is
+`model.backbone_head` (pseudo_image (B, C, ny, nx) -> cls, box, dir; B dynamic, so that the mirror
+pass runs both passes in one call). The exporter is
 torch's TorchScript-based one (dynamo=False): it needs no onnxscript, gives plain opset-17
-graphs that onnxruntime's static quantizer handles, and is deterministic.
+graphs that onnxruntime's static quantizer handles, and is deterministic. A backbone_head file
+exported before its batch axis gets one from `with_batch_axis`, which edits the axis's dims and
+nothing else (how the shipped int8 file got it without a second calibration).
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from agopp.runtime.config import ModelConfig
+from agopp.runtime.errors import AgoppError
 from agopp.runtime.formats.atomic import atomic_path, write_text_atomic
 from agopp.runtime.model_files import model_files
 from agopp.runtime.pipeline.sessions import (
@@ -28,6 +32,7 @@ from agopp.runtime.pipeline.sessions import (
 )
 
 OPSET = 17
+BATCH_AXIS = "B"  # backbone_head's first axis: 1, or 2 with the mirror pass
 
 
 def example_inputs(cfg: ModelConfig, n_pillars: int = 64, seed: int = 0):
@@ -76,11 +81,38 @@ def export_fp32(model, cfg: ModelConfig, out_dir: Path) -> tuple[Path, Path]:
             torch.onnx.export(
                 model.backbone_head, (torch.from_numpy(pseudo),), str(tmp),
                 input_names=list(BACKBONE_INPUTS), output_names=list(BACKBONE_OUTPUTS), opset_version=OPSET,
-                dynamo=False,
+                dynamic_axes={name: {0: BATCH_AXIS} for name in BACKBONE_INPUTS + BACKBONE_OUTPUTS}, dynamo=False,
             )
             add_config_metadata(tmp, cfg)
     write_text_atomic(out_dir / "model.json", json.dumps(cfg.to_dict(), indent=2) + "\n")
     return pfn_path, bh_path
+
+
+def with_batch_axis(src: Path, dst: Path) -> None:
+    """A backbone_head graph exported with batch 1 (before BATCH_AXIS) -> the same graph with a dynamic
+    first axis on its input and outputs, for an int8 file that cannot be quantized again with the same
+    calibration. Nodes, weights, quantization parameters and metadata stay as they are; the shapes of
+    intermediate tensors (value_info, which the quantizer records with batch 1) are dropped, for the
+    engine to infer. Every node of the graph (Conv, ConvTranspose, BatchNormalization, Relu, Concat,
+    Quantize/DequantizeLinear) works per image, so batch-1 outputs stay the same."""
+    import onnx
+
+    model = onnx.load(str(src))
+    graph = model.graph
+    names = tuple(v.name for v in graph.input), tuple(v.name for v in graph.output)
+    if names != (BACKBONE_INPUTS, BACKBONE_OUTPUTS):
+        raise AgoppError(f"{src}: inputs / outputs {names}, expected {BACKBONE_INPUTS} / {BACKBONE_OUTPUTS}")
+    batched = {"Conv", "ConvTranspose", "BatchNormalization", "Relu", "Concat", "QuantizeLinear", "DequantizeLinear"}
+    other = sorted({n.op_type for n in graph.node} - batched)
+    if other:  # a Reshape or Flatten would carry batch 1 in a constant
+        raise AgoppError(f"{src}: has {other} nodes; only a graph of per-image nodes gets a batch axis this way")
+    for v in list(graph.input) + list(graph.output):
+        dim = v.type.tensor_type.shape.dim[0]
+        dim.ClearField("dim_value")
+        dim.dim_param = BATCH_AXIS
+    del graph.value_info[:]
+    with atomic_path(dst) as tmp:
+        onnx.save(model, str(tmp))
 
 
 def torch_outputs(model, features, n_points, pseudo):

@@ -31,6 +31,7 @@ import numpy as np
 from .config import add_post_switches, post_from_args
 from .errors import AgoppError
 from .model_files import DEFAULT_MODEL_DIR, SAMPLE_DIR, default_precision
+from .pipeline.engines import DEFAULT_ENGINE, ENGINES
 from .sinks.context import SinkContext
 from .sinks.jsonl import JSONL_RULE, JsonlSink
 from .sinks.kitti import KittiSink
@@ -81,7 +82,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", default=None, help=f"model directory (default: the shipped model, {DEFAULT_MODEL_DIR})")
     p.add_argument("--precision", choices=("fp32", "int8"), default=None,
                    help="default: int8 when the model directory has it, else fp32")
-    p.add_argument("--threads", type=int, default=None, help="onnxruntime threads (default: all cores)")
+    p.add_argument("--threads", type=int, default=None, help="inference threads (default: all cores)")
+    p.add_argument("--engine", choices=ENGINES, default=DEFAULT_ENGINE,
+                   help=f"what runs the ONNX files (default {DEFAULT_ENGINE}; openvino: pip install 'agopp[openvino]')")
     p.add_argument("--pixel-stride", type=int, default=None, metavar="S",
                    help="back-project every S-th pixel (default: the model's grid.pixel_stride, coarser for an "
                         "image whose points would not fit grid.max_points)")
@@ -222,7 +225,8 @@ def make_detector(args: argparse.Namespace):
     model_dir = Path(args.model) if args.model else DEFAULT_MODEL_DIR
     precision = args.precision or default_precision(model_dir)
     post = post_from_args(read_model_config(model_dir, precision).post, args, args.score_threshold)
-    return Detector(model_dir, precision=precision, threads=args.threads, pixel_stride=args.pixel_stride, post=post)
+    return Detector(model_dir, precision=precision, threads=args.threads, pixel_stride=args.pixel_stride, post=post,
+                    engine=args.engine)
 
 
 class Sinks:

@@ -12,7 +12,9 @@ them and lasts until the next frame. The PFN runs in numba with the weights read
 says which). With the mirror pass (runtime/post/mirror_pass.py), scatter through decode run a second
 time on the mirrored cloud, timed under the same names; on a grid symmetric in y its pillars are the
 first pass's, and the numba PFN gives both passes' vectors in one loop. Otherwise the mirrored cloud
-is pillarized and run through the PFN again.
+is pillarized and run through the PFN again. When backbone_head.onnx takes a batch (a dynamic first
+axis, as agopp-export writes it), both pseudo-images go through it in one call of batch 2: its time
+is the call's, once a frame, and its outputs are the two calls' (tests/runtime/test_batch_passes.py).
 """
 
 from __future__ import annotations
@@ -35,15 +37,21 @@ from ..post.pothole_gate import DEPRESSION_PERCENTILE, RING_R, gate_potholes
 from ..post.pothole_heights import allocate_around_buffers, pothole_heights_from_points, pothole_label
 from ..timing import StageTimer
 from .backproject import CropRange, backproject_depth, backproject_within_capacity
-from .pillar_net import fast_pfn, is_y_symmetric, mirror_cells, pillar_vectors, pillar_vectors_and_mirrored
+from .engines import DEFAULT_ENGINE
+from .pillar_net import (fast_pfn, is_y_symmetric, mirror_cells, pillar_vectors, pillar_vectors_and_mirrored,
+                         start_numba_threads)
 from .pillars import PillarBuffers, pillarize, scatter
 from .sessions import ModelSessions
 
 
 class Detector:
     def __init__(self, model_dir: str | Path, precision: str = "fp32", threads: int | None = None,
-                 pixel_stride: int | None = None, post: PostprocessConfig | None = None, numba_pfn: bool = True):
-        self.sessions = ModelSessions.open(model_dir, precision, threads)
+                 pixel_stride: int | None = None, post: PostprocessConfig | None = None, numba_pfn: bool = True,
+                 engine: str = DEFAULT_ENGINE, batch_passes: bool = True):
+        # engine: what runs the ONNX graphs (runtime/pipeline/engines.py); the numba PFN reads its weights
+        # back through it, so with OpenVINO the kernel is checked against OpenVINO's outputs
+        self.sessions = ModelSessions.open(model_dir, precision, threads, engine)
+        self.engine = engine
         self.precision = precision
         self.config: ModelConfig = self.sessions.config
         # None: the stride the model was trained with (grid.pixel_stride), coarser for an image whose
@@ -55,7 +63,11 @@ class Detector:
         ny, nx = g.shape
         self._points = np.empty((g.max_points, 4), np.float32)
         self._pillars = PillarBuffers.allocate(g, n.n_point_features)
-        self._pseudo_image = np.zeros((1, n.pfn_channels, ny, nx), np.float32)
+        # the mirror pass's two pseudo-images as one batch of 2 when the graph takes it; batch_passes=False
+        # keeps two calls (the reference the batch is checked and timed against)
+        self.is_batched = bool(batch_passes and self.mirror_pass and self.sessions.max_batch >= 2)
+        self._pseudo_image = np.zeros((2 if self.is_batched else 1, n.pfn_channels, ny, nx), np.float32)
+        start_numba_threads()  # before the first parallel loop: OpenMP's workers must not spin between frames
         # False runs the PFN in onnxruntime (the reference the numba kernel is checked against)
         self._pfn_affine, why = fast_pfn(self.sessions.run_pfn, g.max_points_per_pillar, n.n_point_features) \
             if numba_pfn else (None, "asked for")
@@ -100,9 +112,10 @@ class Detector:
             return pillar_vectors(pillars.features, pillars.n_points, self._pfn_affine, self._vectors)
         return self.sessions.run_pfn(pillars.features, pillars.n_points)
 
-    def pseudo_image(self, vectors: np.ndarray, cells: np.ndarray) -> np.ndarray:
-        """Pillar vectors (P, C) at their cells (P, 2) -> the (1, C, ny, nx) pseudo-image buffer."""
-        return scatter(vectors, cells, self.config.grid, self._pseudo_image)
+    def pseudo_image(self, vectors: np.ndarray, cells: np.ndarray, slot: int = 0) -> np.ndarray:
+        """Pillar vectors (P, C) at their cells (P, 2) -> the (1, C, ny, nx) pseudo-image buffer: image
+        `slot` of the batch (1: the mirrored pass's, when is_batched)."""
+        return scatter(vectors, cells, self.config.grid, self._pseudo_image[slot:slot + 1])
 
     def head_maps(self, pseudo_image: np.ndarray) -> HeadMaps:
         return HeadMaps(*self.sessions.run_backbone_head(pseudo_image))
@@ -128,6 +141,8 @@ class Detector:
         # both passes' stages add into the same timers: a stage's time is what it costs the frame
         if self.mirror_pass and self._mirror_from_pillars:
             first, mirrored = self._both_passes_from_pillars(pillars)
+        elif self.is_batched:
+            first, mirrored = self._both_passes_from_points(pillars, points)
         else:
             first = self._candidates_of_pillars(pillars, self._decode)
             mirrored = self._mirrored_pass_of_points(points) if self.mirror_pass else None
@@ -141,10 +156,48 @@ class Detector:
         with t("pfn"):
             vectors, vectors_mirrored = pillar_vectors_and_mirrored(
                 pillars.features, pillars.n_points, self._pfn_affine, self._vectors, self._vectors_mirrored)
+        if self.is_batched:
+            with t("scatter"):
+                cells_mirrored = mirror_cells(pillars.cells, self.config.grid.shape[0], self._cells_mirrored)
+                self.pseudo_image(vectors, pillars.cells, 0)
+                self.pseudo_image(vectors_mirrored, cells_mirrored, 1)
+            return self._candidates_of_batch(2)
         first = self._candidates(vectors, pillars.cells, self._decode)
         with t("scatter"):
             cells_mirrored = mirror_cells(pillars.cells, self.config.grid.shape[0], self._cells_mirrored)
         return first, self._candidates(vectors_mirrored, cells_mirrored, self._decode_mirrored)
+
+    def _both_passes_from_points(self, pillars: Pillars, points: np.ndarray) -> tuple[Candidates, Candidates | None]:
+        """Both passes in one batch, the mirrored cloud pillarized again (timed as pillarize): the first
+        pass's pseudo-image is written before the mirrored pillars overwrite its pillars' buffers."""
+        t = self.timer
+        with t("pfn"):
+            vectors = self.pillar_vectors(pillars)
+        with t("scatter"):
+            self.pseudo_image(vectors, pillars.cells, 0)
+        with t("pillarize"):
+            mirrored = self.pillars_of(mirror_points_y(points, self._points_mirrored))
+        if mirrored.n_pillars == 0:
+            return self._candidates_of_batch(1)
+        with t("pfn"):
+            vectors_mirrored = self.pillar_vectors(mirrored)
+        with t("scatter"):
+            self.pseudo_image(vectors_mirrored, mirrored.cells, 1)
+        return self._candidates_of_batch(2)
+
+    def _candidates_of_batch(self, n_images: int) -> tuple[Candidates, Candidates | None]:
+        """The first n_images pseudo-images of the batch buffer through backbone_head in one call, each
+        decoded into its own buffers: (first pass, mirrored pass or None)."""
+        t, post, n_classes = self.timer, self.post, len(self.config.classes)
+        with t("backbone_head"):
+            maps = self.head_maps(self._pseudo_image[:n_images])
+
+        def decoded(i: int, buffers: DecodeBuffers) -> Candidates:
+            image = HeadMaps(maps.cls[i:i + 1], maps.box[i:i + 1], maps.dir[i:i + 1])  # views, no copy
+            return decode(image, self.anchors, n_classes, post.score_threshold, post.max_candidates, buffers)
+
+        with t("decode"):
+            return decoded(0, self._decode), (decoded(1, self._decode_mirrored) if n_images == 2 else None)
 
     def _mirrored_pass_of_points(self, points: np.ndarray) -> Candidates | None:
         """The mirrored pass from the mirrored cloud, pillarized again (timed as pillarize); None when

@@ -23,6 +23,7 @@ passes' vectors: z = z_even + z_odd, z_mirrored = z_even - z_odd.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 
 import numba
@@ -93,6 +94,27 @@ def read_pfn_affine(run_pfn, n_slots: int, n_features: int) -> PfnAffine:
         if len(votes):
             bias[c] = np.median(votes)
     return PfnAffine(weight.astype(np.float32), np.asarray(bias, np.float32))
+
+
+# libgomp's defaults when neither is set: after each parallel loop its workers spin for about
+# 300000 rounds (measured 4-7 ms of a core on the 2-core EPYC) before they sleep. The PFN's loop is
+# followed at once by scatter and the backbone, whose onnxruntime threads then share the cores with
+# the spinning workers. Asleep between loops, a worker wakes in microseconds.
+OMP_SPIN_VARIABLES = ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT")
+
+
+def start_numba_threads() -> int:
+    """Start numba's thread pool (once per process; later calls only return its size) with OpenMP's
+    workers passive between loops, unless the environment says otherwise. libgomp reads the policy
+    once, when numba loads it here; the variable is then put back, so an OpenMP library loaded
+    later (torch's own libgomp) keeps its defaults."""
+    if any(v in os.environ for v in OMP_SPIN_VARIABLES):
+        return numba.get_num_threads()
+    os.environ["OMP_WAIT_POLICY"] = "PASSIVE"
+    try:
+        return numba.get_num_threads()
+    finally:
+        del os.environ["OMP_WAIT_POLICY"]
 
 
 # The pillars are split into one block per numba thread, each with its own scratch vectors (an

@@ -1,17 +1,19 @@
-"""The two onnxruntime sessions of a model directory, with their config read and compared.
+"""The two graphs of a model directory, run by the engine asked for (runtime/pipeline/engines.py),
+with their config read and compared.
 
     MODEL_DIR/pfn.onnx              features (P, M, F), n_points (P,) -> pillar_vectors (P, C)
-    MODEL_DIR/backbone_head.onnx    pseudo_image (1, C, ny, nx) -> cls, box, dir maps
+    MODEL_DIR/backbone_head.onnx    pseudo_image (B, C, ny, nx) -> cls, box, dir maps, B = 1, or a
+                                    dynamic axis: then the mirror pass runs both passes as B = 2
     MODEL_DIR/*.int8.onnx           the statically quantized pair (runtime/model_files.py)
     MODEL_DIR/model.json            the same config, for people and tools
 
 Both graphs carry the model config as JSON under the metadata key `agopp.config`; they must
 agree with each other, and their input shapes with the config, before any frame is run.
+onnxruntime reads the metadata and checks the inputs whatever the engine.
 """
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -20,40 +22,13 @@ import numpy as np
 from ..config import ModelConfig, require_same_config
 from ..errors import AgoppError, ConfigMismatch
 from ..model_files import model_files
+from .engines import DEFAULT_ENGINE, open_graph, open_onnxruntime, require_engine
 
 CONFIG_KEY = "agopp.config"
 PFN_INPUTS = ("features", "n_points")
 PFN_OUTPUTS = ("pillar_vectors",)
 BACKBONE_INPUTS = ("pseudo_image",)
 BACKBONE_OUTPUTS = ("cls", "box", "dir")
-
-
-def session_options(threads: int | None):
-    import onnxruntime as ort
-
-    opts = ort.SessionOptions()
-    opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-    opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
-    # Latency on few cores: all of them for one op at a time, no inter-op pool, no spinning
-    # threads stealing the cores numba needs between the two graphs.
-    opts.intra_op_num_threads = threads or os.cpu_count() or 1
-    opts.inter_op_num_threads = 1
-    opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
-    opts.log_severity_level = 3
-    return opts
-
-
-def _open_session(path: Path, threads: int | None):
-    import onnxruntime as ort
-
-    if not path.is_file():
-        raise AgoppError(f"{path}: model file is missing")
-    try:
-        return ort.InferenceSession(str(path), sess_options=session_options(threads),
-                                    providers=["CPUExecutionProvider"])
-    except Exception as e:  # onnxruntime raises its own types for truncated or invalid files
-        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        raise AgoppError(f"{path}: not a loadable ONNX model ({first[:200]})") from None
 
 
 def _session_config(sess, path: Path) -> ModelConfig:
@@ -82,25 +57,32 @@ def read_model_config(model_dir: str | Path, precision: str = "fp32") -> ModelCo
     if not Path(model_dir).is_dir():
         raise AgoppError(f"{model_dir}: model directory does not exist")
     pfn_path, _ = model_files(model_dir, precision)
-    return _session_config(_open_session(pfn_path, 1), pfn_path)
+    return _session_config(open_onnxruntime(pfn_path, 1), pfn_path)
 
 
 @dataclass
 class ModelSessions:
     config: ModelConfig
-    pfn: object
+    pfn: object  # engines.OnnxruntimeGraph or OpenvinoGraph
     backbone_head: object
     pfn_path: Path
     backbone_head_path: Path
+    engine: str = DEFAULT_ENGINE
+    # the most pseudo-images backbone_head takes in one call: 2 when its batch axis is dynamic, else 1
+    max_batch: int = 1
 
     @classmethod
-    def open(cls, model_dir: str | Path, precision: str = "fp32", threads: int | None = None) -> "ModelSessions":
+    def open(cls, model_dir: str | Path, precision: str = "fp32", threads: int | None = None,
+             engine: str = DEFAULT_ENGINE) -> "ModelSessions":
         model_dir = Path(model_dir)
         if not model_dir.is_dir():
             raise AgoppError(f"{model_dir}: model directory does not exist")
+        require_engine(engine)  # before anything loads: a missing OpenVINO is one error line
         pfn_path, bh_path = model_files(model_dir, precision)
-        pfn = _open_session(pfn_path, threads)
-        bh = _open_session(bh_path, threads)
+        # onnxruntime sessions read the metadata and inputs; for another engine they go after the checks
+        checks_threads = threads if engine == "onnxruntime" else 1
+        pfn = open_onnxruntime(pfn_path, checks_threads)
+        bh = open_onnxruntime(bh_path, checks_threads)
         cfg_pfn = _session_config(pfn, pfn_path)
         cfg_bh = _session_config(bh, bh_path)
         require_same_config(cfg_bh, cfg_pfn, bh_path.name, pfn_path.name)
@@ -109,12 +91,18 @@ class ModelSessions:
         g, n = cfg_pfn.grid, cfg_pfn.network
         _check_dims(pfn_path, "features", pfn.get_inputs()[0].shape, (None, g.max_points_per_pillar, n.n_point_features))
         ny, nx = g.shape
-        _check_dims(bh_path, "pseudo_image", bh.get_inputs()[0].shape, (1, n.pfn_channels, ny, nx))
-        return cls(cfg_pfn, pfn, bh, pfn_path, bh_path)
+        bh_shape = bh.get_inputs()[0].shape
+        _check_dims(bh_path, "pseudo_image", bh_shape, (1, n.pfn_channels, ny, nx))
+        # a named (or unnamed) first axis takes any batch; the runtime needs at most the mirror pass's 2
+        max_batch = 1 if isinstance(bh_shape[0], int) else 2
+        bh_shapes = [(b, n.pfn_channels, ny, nx) for b in range(1, max_batch + 1)]
+        return cls(cfg_pfn, open_graph(pfn_path, engine, threads, pfn),
+                   open_graph(bh_path, engine, threads, bh, static_shapes=bh_shapes), pfn_path, bh_path, engine,
+                   max_batch)
 
     def run_pfn(self, features: np.ndarray, n_points: np.ndarray) -> np.ndarray:
-        return self.pfn.run(None, {"features": features, "n_points": n_points})[0]
+        return self.pfn.run({"features": features, "n_points": n_points})[0]
 
     def run_backbone_head(self, pseudo_image: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        cls_map, box_map, dir_map = self.backbone_head.run(None, {"pseudo_image": pseudo_image})
+        cls_map, box_map, dir_map = self.backbone_head.run({"pseudo_image": pseudo_image})
         return cls_map, box_map, dir_map
