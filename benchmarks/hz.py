@@ -2,7 +2,8 @@
 eager-PyTorch baseline on the same frames in the same run.
 
     python -m benchmarks.hz --data ROOT [--split test] [--model MODEL_DIR] [--frames 200]
-                            [--threads N] [--mirror-pass] [--one-pass] [--onnx-pfn] [--json OUT]
+                            [--threads N] [--mirror-pass] [--one-pass] [--onnx-pfn] [--two-calls]
+                            [--engines onnxruntime,openvino] [--json OUT]
 
 Depth frames are read into memory first; each detector gets warm-up frames, then every
 frame's wall time (depth in memory -> detections out) and its stage times are kept.
@@ -14,6 +15,16 @@ mirror pass on ("fp32 mirror pass", "int8 mirror pass"), --one-pass with it off 
 against the default precision's one-pass setup. The PFN runs in numba (runtime/pipeline/pillar_net.py;
 "pfn_backend" says so per setup); --onnx-pfn also times every setup with it in onnxruntime, as
 "int8 onnxruntime pfn" and so on, for the ratio of the two on the same frames in the same run.
+With the mirror pass, both passes go through backbone_head in one call of batch 2 when the graph
+takes it ("batched" per setup); --two-calls also times each mirror-pass setup as two calls of batch 1
+("int8 two calls", ...), the reference. --interleave runs each frame through every setup in turn
+(all detectors open at once), so that another program's load falls on every setup alike. --engines times every setup with each engine named (the first
+is the reference and keeps the plain names; the others add theirs: "int8 openvino").
+
+"machine" logs the CPU, its vector ISA from /proc/cpuinfo's flags (AVX2, FMA, AVX-512, VNNI, AMX)
+and the versions. "roofline" (with the train extra: torch and onnx) gives the GFLOP/s onnxruntime
+reaches on a plain 3x3 convolution here (benchmarks/scaling.py's) and, per setup, the backbone's
+GFLOP/s in the pipeline (its passes' FLOPs over its stage time) as a share of that.
 """
 
 from __future__ import annotations
@@ -30,6 +41,7 @@ import numpy as np
 from agopp.runtime.config import post_from_flags
 from agopp.runtime.model_files import DEFAULT_MODEL_DIR, SAMPLE_DIR, SHIPPED_CHECKPOINT, default_precision, model_files
 from agopp.runtime.pipeline.detector import Detector
+from agopp.runtime.pipeline.engines import DEFAULT_ENGINE, ENGINES, require_engine
 from agopp.runtime.pipeline.sessions import read_model_config
 from agopp.runtime.sources.replay import DatasetReplay
 from agopp.runtime.timing import STAGES
@@ -43,24 +55,59 @@ def load_frames(root: Path, split: str | None, n_frames: int) -> list:
     return [frames[i % len(frames)] for i in range(max(n_frames, len(frames)))]
 
 
-def run_runtime(model_dir: Path, precision: str, frames: list, threads: int, warmup: int,
-                mirror_pass: bool | None = None, numba_pfn: bool = True) -> dict:
+# /proc/cpuinfo flags -> the names the report uses; a name is present when any of its flags is
+ISA_FLAGS = {"AVX2": ("avx2",), "FMA": ("fma",), "AVX-512": ("avx512f",), "VNNI": ("avx512_vnni", "avx_vnni"),
+             "AMX": ("amx_tile",)}
+
+
+def cpu_isa(cpuinfo: str) -> dict[str, bool]:
+    """Which of ISA_FLAGS the first processor's flags line lists."""
+    flags: set[str] = set()
+    for line in cpuinfo.splitlines():
+        if line.startswith("flags"):
+            flags = set(line.split(":", 1)[1].split())
+            break
+    return {name: any(f in flags for f in wanted) for name, wanted in ISA_FLAGS.items()}
+
+
+def warm_detector(model_dir: Path, precision: str, frames: list, threads: int, warmup: int,
+                  mirror_pass: bool | None = None, numba_pfn: bool = True, engine: str = DEFAULT_ENGINE,
+                  batch_passes: bool = True) -> Detector:
     post = None if mirror_pass is None else post_from_flags(read_model_config(model_dir, precision).post,
                                                             mirror_pass=mirror_pass)
-    det = Detector(model_dir, precision=precision, threads=threads, post=post, numba_pfn=numba_pfn)
+    det = Detector(model_dir, precision=precision, threads=threads, post=post, numba_pfn=numba_pfn, engine=engine,
+                   batch_passes=batch_passes)
     det.warm_up()
     for f in frames[:warmup]:
         det.detect(f)
     det.timer.reset()
-    wall, counts = [], []
+    return det
+
+
+def timed_frames(detectors: list[Detector], frames: list) -> list[dict]:
+    """Every frame through each detector in turn (one detector: one after the other): on a machine
+    that others share, a load that comes and goes then falls on every setup alike."""
+    wall: list[list[float]] = [[] for _ in detectors]
+    counts: list[list[int]] = [[] for _ in detectors]
     for f in frames:
-        t0 = time.perf_counter()
-        d = det.detect(f)
-        wall.append((time.perf_counter() - t0) * 1e3)
-        counts.append(len(d))
-    p50 = det.timer.percentiles(50)
-    return {"wall_ms": wall, "stages_p50": {s: p50[s] for s in STAGES}, "detections": counts,
-            "mirror_pass": det.mirror_pass, "pfn_backend": det.pfn_backend}
+        for i, det in enumerate(detectors):
+            t0 = time.perf_counter()
+            d = det.detect(f)
+            wall[i].append((time.perf_counter() - t0) * 1e3)
+            counts[i].append(len(d))
+    out = []
+    for det, w, c in zip(detectors, wall, counts):
+        p50 = det.timer.percentiles(50)
+        out.append({"wall_ms": w, "stages_p50": {s: p50[s] for s in STAGES}, "detections": c,
+                    "mirror_pass": det.mirror_pass, "pfn_backend": det.pfn_backend, "batched": det.is_batched})
+    return out
+
+
+def run_runtime(model_dir: Path, precision: str, frames: list, threads: int, warmup: int,
+                mirror_pass: bool | None = None, numba_pfn: bool = True, engine: str = DEFAULT_ENGINE,
+                batch_passes: bool = True) -> dict:
+    det = warm_detector(model_dir, precision, frames, threads, warmup, mirror_pass, numba_pfn, engine, batch_passes)
+    return timed_frames([det], frames)[0]
 
 
 def run_baseline(checkpoint: Path, frames: list, threads: int, warmup: int) -> dict:
@@ -90,14 +137,39 @@ def machine() -> dict:
 
     cpu = platform.processor() or ""
     try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
+        cpuinfo = Path("/proc/cpuinfo").read_text()
     except OSError:
-        pass
-    return {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(),
-            "onnxruntime": onnxruntime.__version__, "numba": numba.__version__, "numpy": np.__version__}
+        cpuinfo = ""
+    for line in cpuinfo.splitlines():
+        if line.startswith("model name"):
+            cpu = line.split(":", 1)[1].strip()
+            break
+    try:
+        import openvino
+        openvino_version = openvino.__version__
+    except ImportError:
+        openvino_version = None
+    return {"cpu": cpu, "isa": cpu_isa(cpuinfo), "cores": os.cpu_count(), "python": platform.python_version(),
+            "onnxruntime": onnxruntime.__version__, "openvino": openvino_version, "numba": numba.__version__,
+            "numpy": np.__version__}
+
+
+def roofline(model_dir: Path, threads: int, stages_ms: dict, runs: dict) -> dict | None:
+    """The backbone's GFLOP/s per setup against a plain convolution's here; None without torch and onnx."""
+    try:
+        from agopp.trainer.model import backbone_head_macs
+
+        from .scaling import conv_gflops_per_s
+    except ImportError:
+        return None
+    gflop = 2 * backbone_head_macs(read_model_config(model_dir)) / 1e9
+    peak = conv_gflops_per_s(threads)
+    out = {"conv_gflop_per_s": round(peak, 1), "backbone_gflop_per_pass": round(gflop, 6), "setups": {}}
+    for name, ms in stages_ms.items():
+        passes = 2 if runs[name]["mirror_pass"] else 1
+        achieved = passes * gflop / (ms["backbone_head"] / 1e3)
+        out["setups"][name] = {"backbone_gflop_per_s": round(achieved, 1), "fraction_of_conv": round(achieved / peak, 3)}
+    return out
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -114,33 +186,63 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mirror-pass", action="store_true", help="also time each precision with the mirror pass")
     p.add_argument("--one-pass", action="store_true", help="also time each precision without the mirror pass")
     p.add_argument("--onnx-pfn", action="store_true", help="also time each setup with the PFN in onnxruntime")
+    p.add_argument("--two-calls", action="store_true",
+                   help="also time each mirror-pass setup with the passes as two backbone calls, not one batch of 2")
+    p.add_argument("--engines", default=DEFAULT_ENGINE,
+                   help=f"comma-separated engines to time each setup with, the first the reference ({', '.join(ENGINES)}; "
+                        f"default {DEFAULT_ENGINE})")
+    p.add_argument("--no-roofline", action="store_true", help="skip the convolution-throughput measurement")
+    p.add_argument("--interleave", action="store_true",
+                   help="run every frame through each setup in turn, not one setup after another (a shared machine)")
     p.add_argument("--json", type=Path, default=None)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    engines = [e.strip() for e in args.engines.split(",") if e.strip()]
+    for e in engines:
+        require_engine(e)  # an unknown or missing engine before any frame is read
     frames = load_frames(args.data, args.split, args.frames)
     precisions = [p for p in ("fp32", "int8") if all(f.is_file() for f in model_files(args.model, p))]
     out: dict = {"hz": {}, "default": default_precision(args.model), "latency_ms": {}, "stages_ms": {},
-                 "mirror_pass": {}, "pfn_backend": {}, "threads": args.threads, "frames": len(frames),
-                 "machine": machine()}
+                 "mirror_pass": {}, "pfn_backend": {}, "batched": {}, "engine": {}, "threads": args.threads,
+                 "frames": len(frames), "machine": machine()}
+    isa = out["machine"]["isa"]
+    print(f"{out['machine']['cpu']}, {os.cpu_count()} cores: "
+          + ", ".join(f"{k} {'yes' if v else 'no'}" for k, v in isa.items()), file=sys.stderr)
     runs = {}
     setups = [(prec, None) for prec in precisions]
     if args.mirror_pass:
         setups += [(prec, True) for prec in precisions]
     if args.one_pass:
         setups += [(prec, False) for prec in precisions]
-    setups = [(prec, mirror, True) for prec, mirror in setups]
+    setups = [(prec, mirror, True, True) for prec, mirror in setups]
     if args.onnx_pfn:
-        setups += [(prec, mirror, False) for prec, mirror, _ in setups]
-    for prec, mirror, numba_pfn in setups:
+        setups += [(prec, mirror, False, True) for prec, mirror, _, _ in setups]
+    if args.two_calls:
+        setups += [(prec, mirror, pfn, False) for prec, mirror, pfn, _ in setups if mirror is not False]
+    setups = [(*s, engine) for engine in engines for s in setups]
+    reference: dict[str, str] = {}  # setup -> the first engine's batched setup of the same kind
+    if args.interleave:
+        dets = [warm_detector(args.model, prec, frames, args.threads, args.warmup, mirror, pfn, engine, batch)
+                for prec, mirror, pfn, batch, engine in setups]
+        results = iter(timed_frames(dets, frames))
+    for prec, mirror, numba_pfn, batch_passes, engine in setups:
         name = prec + {None: "", True: " mirror pass", False: " one pass"}[mirror] \
-            + ("" if numba_pfn else " onnxruntime pfn")
-        r = run_runtime(args.model, prec, frames, args.threads, args.warmup, mirror, numba_pfn)
+            + ("" if numba_pfn else " onnxruntime pfn") + ("" if batch_passes else " two calls") \
+            + ("" if engine == engines[0] else f" {engine}")
+        r = next(results) if args.interleave else \
+            run_runtime(args.model, prec, frames, args.threads, args.warmup, mirror, numba_pfn, engine, batch_passes)
+        if not r["mirror_pass"] and not batch_passes:
+            continue  # the model's default runs one pass: nothing to split into two calls
         runs[name] = r
         out["mirror_pass"][name] = r["mirror_pass"]
         out["pfn_backend"][name] = r["pfn_backend"]
+        out["batched"][name] = r["batched"]
+        out["engine"][name] = engine
+        reference[name] = prec + {None: "", True: " mirror pass", False: " one pass"}[mirror] \
+            + ("" if numba_pfn else " onnxruntime pfn")
         s = summarize(r["wall_ms"])
         out["hz"][name] = s["hz"]
         out["latency_ms"][name] = {"p50": s["p50"], "p95": s["p95"]}
@@ -168,6 +270,14 @@ def main(argv: list[str] | None = None) -> int:
                   file=sys.stderr)
         out["baseline_same_counts"] = runs[one_pass["fp32"]]["detections"] == b["detections"] \
             if one_pass["fp32"] else None
+    # another engine, or two calls, against the reference on the same frames: the same box count on each
+    out["same_counts_as_reference"] = {n: runs[n]["detections"] == runs[ref]["detections"]
+                                       for n, ref in reference.items() if n != ref and ref in runs}
+    if not args.no_roofline:
+        out["roofline"] = roofline(args.model, args.threads, out["stages_ms"], runs)
+        for name, r in (out["roofline"] or {}).get("setups", {}).items():
+            print(f"{name}: backbone {r['backbone_gflop_per_s']} GFLOP/s, {100 * r['fraction_of_conv']:.0f} % of a "
+                  f"plain 3x3 conv's {out['roofline']['conv_gflop_per_s']}", file=sys.stderr)
     for prec in out["stages_ms"]:
         total = sum(out["stages_ms"][prec].values())
         print(f"\n{prec} stage p50 ms (share):", file=sys.stderr)

@@ -93,6 +93,42 @@ def test_hz_writes_the_documented_json(tmp_path, tiny_config):
     assert out["pfn_backend"] == {"fp32": "numba", "fp32 onnxruntime pfn": "onnxruntime (asked for)"}
 
 
+def test_cpu_isa_from_the_flags_line():
+    from benchmarks.hz import cpu_isa
+
+    epyc = "processor\t: 0\nmodel name\t: AMD EPYC\nflags\t\t: fpu sse2 avx fma avx2 bmi2\n\nprocessor\t: 1\n"
+    assert cpu_isa(epyc) == {"AVX2": True, "FMA": True, "AVX-512": False, "VNNI": False, "AMX": False}
+    xeon = "flags\t\t: avx2 fma avx512f avx512_vnni amx_bf16 amx_tile amx_int8\n"
+    assert cpu_isa(xeon) == dict.fromkeys(("AVX2", "FMA", "AVX-512", "VNNI", "AMX"), True)
+    assert cpu_isa("flags\t\t: avx2 avx_vnni\n")["VNNI"] and not cpu_isa("")["AVX2"]
+
+
+def test_hz_engines_two_calls_and_roofline_in_one_run(tmp_path, tiny_config):
+    """A mirror-pass model: the batched default against --two-calls, each with every engine of
+    --engines (interleaved frame by frame), the ISA and the backbone's share of a plain conv's GFLOP/s."""
+    from benchmarks.hz import main
+
+    pytest.importorskip("openvino")
+    cfg = with_overrides(tiny_config, ["post.mirror_pass=true"])
+    export_fp32(spread_model(cfg), cfg, tmp_path / "m")
+    assert main(["--data", SAMPLE, "--model", str(tmp_path / "m"), "--frames", "4", "--warmup", "1", "--no-baseline",
+                 "--two-calls", "--engines", "onnxruntime,openvino", "--interleave",
+                 "--json", str(tmp_path / "hz.json")]) == 0
+    out = json.loads((tmp_path / "hz.json").read_text())
+    names = {"fp32", "fp32 two calls", "fp32 openvino", "fp32 two calls openvino"}
+    assert set(out["hz"]) == names
+    assert out["batched"] == {"fp32": True, "fp32 two calls": False, "fp32 openvino": True,
+                              "fp32 two calls openvino": False}
+    assert out["engine"]["fp32 openvino"] == "openvino" and out["engine"]["fp32 two calls"] == "onnxruntime"
+    assert out["same_counts_as_reference"] == dict.fromkeys(names - {"fp32"}, True)
+    assert set(out["machine"]["isa"]) == {"AVX2", "FMA", "AVX-512", "VNNI", "AMX"} and out["machine"]["openvino"]
+    roof = out["roofline"]
+    assert roof["conv_gflop_per_s"] > 0 and set(roof["setups"]) == names
+    # the mirror pass's two passes over the backbone's stage time
+    want = 2 * roof["backbone_gflop_per_pass"] / (out["stages_ms"]["fp32"]["backbone_head"] / 1e3)
+    assert roof["setups"]["fp32"]["backbone_gflop_per_s"] == pytest.approx(want, rel=0.01)
+
+
 def test_hz_of_a_model_whose_default_is_the_mirror_pass(tmp_path, tiny_config):
     from benchmarks.hz import main
 

@@ -44,10 +44,10 @@ def test_graph_names_shapes_and_metadata(exported):
     assert pfn.get_inputs()[0].shape == ["P", cfg.grid.max_points_per_pillar, cfg.network.n_point_features]
     assert [o.name for o in bh.get_outputs()] == ["cls", "box", "dir"]
     ny, nx = cfg.grid.shape
-    assert bh.get_inputs()[0].shape == [1, cfg.network.pfn_channels, ny, nx]
+    assert bh.get_inputs()[0].shape == ["B", cfg.network.pfn_channels, ny, nx]  # batch 2: the mirror pass
     fy, fx = cfg.feature_shape
     A, C = cfg.n_anchors_per_cell, len(cfg.classes)
-    assert bh.get_outputs()[0].shape == [1, A * C, fy, fx]
+    assert bh.get_outputs()[0].shape == ["B", A * C, fy, fx]
     for sess in (pfn, bh):
         assert ModelConfig.from_json(sess.get_modelmeta().custom_metadata_map[CONFIG_KEY]) == cfg
     assert ModelConfig.from_dict(json.loads((out / "model.json").read_text())) == cfg
@@ -57,6 +57,21 @@ def test_fp32_parity_with_pytorch(exported):
     model, cfg, out = exported
     diffs = parity(model, cfg, out)
     assert max(diffs.values()) < 1e-4, diffs
+
+
+def test_a_batch_of_two_is_pytorchs_two_images(exported):
+    from agopp.export.onnx import example_inputs, torch_outputs
+
+    model, cfg, out = exported
+    sessions = ModelSessions.open(out)
+    assert sessions.max_batch == 2
+    features, n_points, first = example_inputs(cfg, seed=2)
+    second = example_inputs(cfg, seed=3)[2]
+    got = sessions.run_backbone_head(np.concatenate([first, second]))
+    for b, pseudo in enumerate((first, second)):
+        want = torch_outputs(model, features, n_points, pseudo)[1]
+        for g, w in zip(got, want):
+            np.testing.assert_allclose(g[b:b + 1], w, rtol=0, atol=1e-4)
 
 
 def test_mismatched_graphs_refused(tmp_path, tiny_config):

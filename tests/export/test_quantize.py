@@ -49,6 +49,13 @@ def test_int8_model_runs_close_to_fp32(tmp_path, tiny_config, activations, quant
     assert np.abs(cls8 - cls32).max() < 0.1 * np.abs(cls32).max()
     assert np.corrcoef(cls8.ravel(), cls32.ravel())[0, 1] > 0.99
     assert len(int8.detect(frame)) > 0
+    # the quantized graph keeps the exported batch axis: a batch of two is the two images' calls
+    assert s8.max_batch == 2
+    pair = np.concatenate([pseudo, pseudo[:, :, ::-1, :]])
+    both = s8.run_backbone_head(pair)
+    for b in range(2):
+        for g, w in zip(both, s8.run_backbone_head(pair[b:b + 1].copy())):
+            np.testing.assert_allclose(g[b:b + 1], w, rtol=0, atol=1e-5)
 
 
 def test_reexport_without_quantize_pfn_drops_the_old_int8_pfn(tmp_path, tiny_config):

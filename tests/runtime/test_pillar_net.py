@@ -163,3 +163,49 @@ def test_pillar_vectors_refuse_bad_buffers(rng):
         pillar_vectors(features[:, :, :9], n_points, affine, np.empty((5, 4), np.float32))
     with pytest.raises(ValueError, match="n_points must be"):
         pillar_vectors(features, np.zeros(5, np.int32), affine, np.empty((5, 4), np.float32))
+
+
+SLEEPING_WORKERS = """
+import os, sys, time
+import numba
+import numpy as np
+from agopp.runtime.pipeline.pillar_net import PfnAffine, pillar_vectors, start_numba_threads
+
+n_threads = start_numba_threads()
+assert "OMP_WAIT_POLICY" not in os.environ or sys.argv[1] == "asked"  # put back for later OpenMP libraries
+rng = np.random.default_rng(0)
+P, M, F, C = 4000, 16, 10, 32
+n_points = rng.integers(1, M + 1, size=P).astype(np.int32)
+features = rng.normal(size=(P, M, F)).astype(np.float32)
+affine = PfnAffine(rng.normal(size=(F, C)).astype(np.float32), rng.normal(size=C).astype(np.float32))
+out = np.empty((P, C), np.float32)
+cpu_ms = []
+for _ in range(7):
+    pillar_vectors(features, n_points, affine, out)
+    t0 = time.process_time()
+    time.sleep(0.05)  # the main thread waits: any CPU time now is the pool's workers
+    cpu_ms.append((time.process_time() - t0) * 1e3)
+print(n_threads, numba.threading_layer(), float(np.median(cpu_ms)))
+"""
+
+
+def test_numba_workers_sleep_between_loops():
+    """After a PFN loop the pool's workers take no core while the process waits. With libgomp's
+    defaults (the control: GOMP_SPINCOUNT at its default, so the runtime leaves the policy alone)
+    each worker spun 4-7 ms of a core after every loop, beside the backbone's threads."""
+    import os
+    import subprocess
+    import sys
+
+    def cpu_after_loop(env_extra: dict, mode: str) -> tuple[int, str, float]:
+        env = {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT")}
+        r = subprocess.run([sys.executable, "-c", SLEEPING_WORKERS, mode], env={**env, **env_extra},
+                           capture_output=True, text=True, check=True)
+        n, layer, ms = r.stdout.split()
+        return int(n), layer, float(ms)
+
+    n_threads, layer, passive_ms = cpu_after_loop({}, "default")
+    assert passive_ms < 0.5
+    if n_threads >= 2 and layer == "omp":
+        _, _, spinning_ms = cpu_after_loop({"GOMP_SPINCOUNT": "300000"}, "asked")
+        assert spinning_ms > 1.0  # the check would see spinning workers
