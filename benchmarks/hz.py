@@ -18,7 +18,9 @@ against the default precision's one-pass setup. The PFN runs in numba (runtime/p
 With the mirror pass, both passes go through backbone_head in one call of batch 2 when the graph
 takes it ("batched" per setup); --two-calls also times each mirror-pass setup as two calls of batch 1
 ("int8 two calls", ...), the reference. --interleave runs each frame through every setup in turn
-(all detectors open at once), so that another program's load falls on every setup alike. --engines times every setup with each engine named (the first
+(all detectors open at once), so that another program's load falls on every setup alike. "cpu_ms"
+is the median CPU time of the process per frame, all its threads (a thread that spins shows here, and
+less of it is left to other programs on the vehicle's computer). --engines times every setup with each engine named (the first
 is the reference and keeps the plain names; the others add theirs: "int8 openvino").
 
 "machine" logs the CPU, its vector ISA from /proc/cpuinfo's flags (AVX2, FMA, AVX-512, VNNI, AMX)
@@ -88,17 +90,20 @@ def timed_frames(detectors: list[Detector], frames: list) -> list[dict]:
     """Every frame through each detector in turn (one detector: one after the other): on a machine
     that others share, a load that comes and goes then falls on every setup alike."""
     wall: list[list[float]] = [[] for _ in detectors]
+    cpu: list[list[float]] = [[] for _ in detectors]
     counts: list[list[int]] = [[] for _ in detectors]
     for f in frames:
         for i, det in enumerate(detectors):
-            t0 = time.perf_counter()
+            c0, t0 = time.process_time(), time.perf_counter()
             d = det.detect(f)
             wall[i].append((time.perf_counter() - t0) * 1e3)
+            cpu[i].append((time.process_time() - c0) * 1e3)
             counts[i].append(len(d))
     out = []
-    for det, w, c in zip(detectors, wall, counts):
+    for det, w, c_ms, c in zip(detectors, wall, cpu, counts):
         p50 = det.timer.percentiles(50)
-        out.append({"wall_ms": w, "stages_p50": {s: p50[s] for s in STAGES}, "detections": c,
+        out.append({"wall_ms": w, "cpu_ms": float(np.median(c_ms)), "stages_p50": {s: p50[s] for s in STAGES},
+                    "detections": c,
                     "mirror_pass": det.mirror_pass, "pfn_backend": det.pfn_backend, "batched": det.is_batched})
     return out
 
@@ -205,7 +210,7 @@ def main(argv: list[str] | None = None) -> int:
         require_engine(e)  # an unknown or missing engine before any frame is read
     frames = load_frames(args.data, args.split, args.frames)
     precisions = [p for p in ("fp32", "int8") if all(f.is_file() for f in model_files(args.model, p))]
-    out: dict = {"hz": {}, "default": default_precision(args.model), "latency_ms": {}, "stages_ms": {},
+    out: dict = {"hz": {}, "default": default_precision(args.model), "latency_ms": {}, "cpu_ms": {}, "stages_ms": {},
                  "mirror_pass": {}, "pfn_backend": {}, "batched": {}, "engine": {}, "threads": args.threads,
                  "frames": len(frames), "machine": machine()}
     isa = out["machine"]["isa"]
@@ -246,8 +251,10 @@ def main(argv: list[str] | None = None) -> int:
         s = summarize(r["wall_ms"])
         out["hz"][name] = s["hz"]
         out["latency_ms"][name] = {"p50": s["p50"], "p95": s["p95"]}
+        out["cpu_ms"][name] = round(r["cpu_ms"], 2)
         out["stages_ms"][name] = {k: round(v, 3) for k, v in r["stages_p50"].items()}
-        print(f"{name}: {s['hz']} Hz, p50 {s['p50']} ms, p95 {s['p95']} ms", file=sys.stderr)
+        print(f"{name}: {s['hz']} Hz, p50 {s['p50']} ms, p95 {s['p95']} ms, CPU {out['cpu_ms'][name]} ms a frame",
+              file=sys.stderr)
     checkpoint = args.checkpoint or (SHIPPED_CHECKPOINT if Path(args.model) == DEFAULT_MODEL_DIR else args.model / "model.pth")
     # the baseline runs one pass: compare it with the runtime's one-pass setups
     one_pass = {prec: next((n for n in (prec, f"{prec} one pass") if n in runs and not runs[n]["mirror_pass"]), None)

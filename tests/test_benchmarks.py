@@ -116,7 +116,7 @@ def test_hz_engines_two_calls_and_roofline_in_one_run(tmp_path, tiny_config):
                  "--json", str(tmp_path / "hz.json")]) == 0
     out = json.loads((tmp_path / "hz.json").read_text())
     names = {"fp32", "fp32 two calls", "fp32 openvino", "fp32 two calls openvino"}
-    assert set(out["hz"]) == names
+    assert set(out["hz"]) == names and set(out["cpu_ms"]) == names and min(out["cpu_ms"].values()) > 0
     assert out["batched"] == {"fp32": True, "fp32 two calls": False, "fp32 openvino": True,
                               "fp32 two calls openvino": False}
     assert out["engine"]["fp32 openvino"] == "openvino" and out["engine"]["fp32 two calls"] == "onnxruntime"
