@@ -123,3 +123,30 @@ def test_with_batch_axis_keeps_batch_one_outputs(tmp_path, frames):
     for first, _ in pseudo_images(Detector(DEFAULT_MODEL_DIR, "fp32"), frames[:2]):
         for a, b in zip(fixed.run_backbone_head(first), dynamic.run_backbone_head(first)):
             np.testing.assert_array_equal(a, b)
+
+
+def test_a_mirrored_cloud_outside_an_asymmetric_grid_runs_a_batch_of_one(tmp_path, tiny_config):
+    """On a grid that is not symmetric in y the mirrored cloud is pillarized again; where it falls
+    outside the grid the batch holds the first pass alone, as the two-call path runs only that."""
+    pytest.importorskip("torch")
+    from agopp.export.onnx import export_fp32
+    from agopp.runtime.config import with_overrides
+    from tiny_models import spread_model
+
+    cfg = with_overrides(tiny_config, ["grid.y_range_m=[0.0, 2.56]", "post.mirror_pass=true",
+                                       "post.score_threshold=0.01"])
+    export_fp32(spread_model(cfg), cfg, tmp_path / "m")
+    batched = Detector(tmp_path / "m", "fp32")
+    two_calls = Detector(tmp_path / "m", "fp32", batch_passes=False)
+    assert batched.is_batched
+    calls = []
+    run = batched.sessions.run_backbone_head
+    batched.sessions.run_backbone_head = lambda pseudo: calls.append(pseudo.shape[0]) or run(pseudo)
+    frame = DatasetReplay.open(SAMPLE_DIR).read("000000")
+    points = batched.points_of(frame)
+    assert len(points) > 0 and (points[:, 1] > 0).all()  # the grid's half of the cloud: y > 0
+    got, want = batched.detect(frame), two_calls.detect(frame)
+    assert calls == [1]  # mirrored, every point is at y < 0, outside the grid: no pillar, no second image
+    assert len(want) > 0
+    np.testing.assert_array_equal(got.labels, want.labels)
+    np.testing.assert_allclose(got.boxes, want.boxes, rtol=0, atol=1e-5)
