@@ -11,7 +11,7 @@ from pathlib import Path
 
 from agopp.runtime.config import with_post_overrides
 from agopp.runtime.errors import AgoppError
-from agopp.trainer.checkpoint import load_model
+from agopp.trainer.checkpoint import load_model, read_model_checkpoint
 
 from .onnx import export_fp32, parity
 from .quantize import quantize_model_dir
@@ -45,6 +45,11 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.int8 and not args.calib:
             raise AgoppError("--int8 needs --calib ROOT: frames to calibrate the activation ranges on")
+        _, saved_cfg = read_model_checkpoint(args.checkpoint)
+        if saved_cfg.network.is_voxel:
+            raise AgoppError(f"{args.checkpoint}: network.variant {saved_cfg.network.variant} is a PyTorch-only "
+                             "model; the runtime runs pillar models (pfn.onnx + backbone_head.onnx), see "
+                             "docs/voxel-models.md")
         model, cfg = load_model(args.checkpoint)
         cfg = with_post_overrides(cfg, args.set, "an export")
         out = Path(args.out)

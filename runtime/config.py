@@ -20,7 +20,10 @@ from .errors import AgoppError, ConfigMismatch, DataError
 
 FORMAT_VERSION = 1
 CLASS_NAMES = ("Pothole", "Tree")
-VARIANTS = ("pointpillars", "pointpillars+eca", "pointpillars+eucb", "ago")
+PILLAR_VARIANTS = ("pointpillars", "pointpillars+eca", "pointpillars+eucb", "ago")
+# The paper's Table 1 baselines (trainer/voxel_model.py): PyTorch only, no ONNX export, no runtime path
+VOXEL_VARIANTS = ("second", "voxelnet")
+VARIANTS = PILLAR_VARIANTS + VOXEL_VARIANTS
 
 
 @dataclass(frozen=True)
@@ -77,6 +80,43 @@ class AnchorSpec:
 
 
 @dataclass(frozen=True)
+class VoxelConfig:
+    """The voxel variants' grid and encoder widths (network.variant second or voxelnet; the pillar
+    variants ignore it). The voxel grid spans grid's x, y and z ranges; x and y sizes must equal
+    grid.pillar_size_m, so the middle's bird's-eye map is the (ny, nx) the shared backbone takes."""
+
+    size_m: tuple[float, float, float] = (0.08, 0.08, 0.2)  # (x, y, z)
+    max_points_per_voxel: int = 16  # T: a voxel keeps its first T points
+    max_voxels: int = 16000  # about twice the non-empty voxels of a shipped sample frame
+    vfe_channels: tuple[int, ...] = (32, 64)  # voxelnet: the stacked VFE layers' output widths
+    middle_channels: tuple[int, ...] = (16, 32, 64, 64)  # the 3D middle's stages; each after the first halves z
+
+    def shape(self, grid: GridConfig) -> tuple[int, int, int]:
+        """(nz, ny, nx) voxels over grid's ranges."""
+        return tuple(round((hi - lo) / s) for (lo, hi), s in
+                     zip((grid.z_range_m, grid.y_range_m, grid.x_range_m), self.size_m[::-1]))
+
+    def validate(self, grid: GridConfig) -> None:
+        if any(not s > 0 for s in self.size_m):
+            raise AgoppError(f"network.voxel.size_m must be > 0, got {self.size_m}")
+        if any(abs(s - grid.pillar_size_m) > 1e-9 for s in self.size_m[:2]):
+            raise AgoppError(f"network.voxel.size_m x and y {self.size_m[:2]} must equal grid.pillar_size_m "
+                             f"{grid.pillar_size_m}: the middle's bird's-eye map is the grid the backbone takes")
+        lo, hi = grid.z_range_m
+        n = (hi - lo) / self.size_m[2]
+        if abs(n - round(n)) > 1e-6:
+            raise AgoppError(f"grid.z_range_m {(lo, hi)} is not a whole number of voxels of {self.size_m[2]} m")
+        for name in ("max_points_per_voxel", "max_voxels"):
+            if getattr(self, name) < 1:
+                raise AgoppError(f"network.voxel.{name} must be >= 1, got {getattr(self, name)}")
+        if not self.vfe_channels or any(c < 2 or c % 2 for c in self.vfe_channels):
+            # a VFE layer's output is its point-wise half beside the voxel's max of it
+            raise AgoppError(f"network.voxel.vfe_channels must be one or more even widths, got {self.vfe_channels}")
+        if not self.middle_channels or any(c < 1 for c in self.middle_channels):
+            raise AgoppError(f"network.voxel.middle_channels must be one or more widths >= 1, got {self.middle_channels}")
+
+
+@dataclass(frozen=True)
 class NetworkConfig:
     variant: str = "ago"
     use_pillar_z_offset: bool = True  # 10 point features (OpenPCDet's zp) instead of the paper's 9
@@ -92,9 +132,15 @@ class NetworkConfig:
     eca_k: int | None = 5  # explicit kernel size; None: from gamma and b
     eca_gamma: float = 1.0
     eca_b: float = 2.0
+    voxel: VoxelConfig = field(default_factory=VoxelConfig)
 
     # Added after format 1 files were written: a file without them means their default.
-    ADDED_AFTER_FORMAT_1: typing.ClassVar[tuple[str, ...]] = ("use_intensity",)
+    ADDED_AFTER_FORMAT_1: typing.ClassVar[tuple[str, ...]] = ("use_intensity", "voxel")
+
+    @property
+    def is_voxel(self) -> bool:
+        """SECOND or VoxelNet: voxels in, no pillar net, no ONNX export."""
+        return self.variant in VOXEL_VARIANTS
 
     @property
     def has_eca(self) -> bool:
@@ -214,6 +260,8 @@ class ModelConfig:
             raise AgoppError(f"config format_version {self.format_version} is not {FORMAT_VERSION}")
         self.grid.validate()
         self.network.validate()
+        if self.network.is_voxel:
+            self.network.voxel.validate(self.grid)
         self.post.validate()
         # One AnchorSpec or more per class (sizes of one class side by side), grouped in class order
         names = tuple(a.class_name for a in self.anchors)

@@ -15,7 +15,7 @@ from agopp.runtime.config import ModelConfig
 from agopp.runtime.errors import AgoppError
 from agopp.runtime.formats.atomic import atomic_path, write_text_atomic
 
-from .model import AgoPointPillars
+from .detectors import build_model
 
 
 def checkpoint_dict(model, cfg, tcfg, optimizer, scheduler, epoch: int, history: list[dict],
@@ -82,14 +82,14 @@ def write_log(run_dir: Path, history: list[dict]) -> None:
     write_text_atomic(run_dir / "log.json", json.dumps(history, indent=1) + "\n")
 
 
-def load_model(checkpoint: str | Path, device: str = "cpu") -> tuple[AgoPointPillars, ModelConfig]:
+def load_model(checkpoint: str | Path, device: str = "cpu") -> tuple[torch.nn.Module, ModelConfig]:
     """RUN/model.pth or RUN/best.pth -> (model in eval mode on device, its config).
     Loaded with weights_only=True; the weights must fit the stored config exactly."""
     path = Path(checkpoint)
     if device.startswith("cuda") and not torch.cuda.is_available():
         raise AgoppError(f"device {device}: no CUDA device is available to torch")
     ckpt, cfg = read_model_checkpoint(path)
-    model = AgoPointPillars(cfg)
+    model = build_model(cfg)
     try:
         model.load_state_dict(ckpt["model"], strict=True)
     except RuntimeError as e:

@@ -7,8 +7,9 @@ image whose points would overflow grid.max_points, as the runtime does), cropped
 velodyne/ID.bin, the cache, when use_velodyne and the file exists, cropped the same way; its r
 zeroed without network.use_intensity); label_2 converted to
 vehicle boxes, Pothole and Tree kept (other types only block ground-truth sampling). Then
-augmentation (training only), boxes whose centre left the grid dropped, runtime.pillarize,
-and anchor assignment (trainer/targets.py).
+augmentation (training only), boxes whose centre left the grid dropped, runtime.pillarize
+(for the voxel variants, SECOND and VoxelNet, trainer/voxels.voxelize instead), and anchor
+assignment (trainer/targets.py).
 
 A batch keeps every frame's pillars in one list with a batch-index column, and the ground
 truth as per-frame arrays: no zero padding.
@@ -34,6 +35,7 @@ from agopp.runtime.pipeline.pillars import PillarBuffers, pillarize
 
 from .augment import AugmentConfig, GTDatabase, augment_frame, flip_y
 from .targets import Targets, assign_targets
+from .voxels import VoxelBuffers, voxelize
 
 
 @dataclass(frozen=True)
@@ -52,12 +54,13 @@ class Frame:
 
 @dataclass(frozen=True)
 class Sample:
-    """One frame ready for the model: its Pillars (copied out of the buffers) and Targets."""
+    """One frame ready for the model: its Pillars, or for a voxel variant its Voxels (copied out
+    of the buffers), and Targets."""
 
     frame_id: str
-    features: np.ndarray  # (P, M, F) float32
-    cells: np.ndarray  # (P, 2) int32
-    n_points: np.ndarray  # (P,) int32
+    features: np.ndarray  # (P, M, F) float32; voxels: (V, T, 4) points
+    cells: np.ndarray  # (P, 2) int32 (iy, ix); voxels: (V, 3) int32 (iz, iy, ix)
+    n_points: np.ndarray  # (P,) int32; voxels: (V,)
     gt_boxes: np.ndarray  # (G, 7) float32, after augmentation
     gt_labels: np.ndarray  # (G,) int64
     targets: Targets  # numpy, per anchor
@@ -65,11 +68,11 @@ class Sample:
 
 @dataclass(frozen=True)
 class Batch:
-    """B samples for the model: pillars concatenated with their frame's index, targets stacked."""
+    """B samples for the model: pillars (or voxels) concatenated with their frame's index, targets stacked."""
 
-    features: torch.Tensor  # (sum P, M, F) float32
+    features: torch.Tensor  # (sum P, M, F) float32; voxels: (sum V, T, 4)
     n_points: torch.Tensor  # (sum P,) int32
-    cells: torch.Tensor  # (sum P, 2) int32 (iy, ix)
+    cells: torch.Tensor  # (sum P, 2) int32 (iy, ix); voxels: (sum V, 3) (iz, iy, ix)
     batch_index: torch.Tensor  # (sum P,) int64
     batch_size: int
     targets: Targets  # torch: labels (B, N), residuals (B, N, 7), ...
@@ -150,7 +153,7 @@ class FrameDataset(Dataset):
         self._cache: dict[int, Frame] = {}
         self._anchors = anchor_grid(cfg).reshape(-1, 7)
         self._anchor_labels = np.tile(anchor_classes(cfg), len(self._anchors) // cfg.n_anchors_per_cell)
-        self._buffers: PillarBuffers | None = None  # allocated in the worker that uses it
+        self._buffers: PillarBuffers | VoxelBuffers | None = None  # allocated in the worker that uses it
 
     def __len__(self) -> int:
         return len(self.frame_ids)
@@ -183,12 +186,20 @@ class FrameDataset(Dataset):
                                                   self.database, f.frame_id, f.mount)
         inside = boxes_in_grid(boxes, self.cfg)
         boxes, labels = boxes[inside], labels[inside]
-        if self._buffers is None:
-            self._buffers = PillarBuffers.allocate(self.cfg.grid, self.cfg.network.n_point_features)
-        pil = pillarize(np.ascontiguousarray(points, np.float32), self.cfg.grid, self._buffers,
-                        self.cfg.network.use_pillar_z_offset)
+        points = np.ascontiguousarray(points, np.float32)
+        net = self.cfg.network
+        if net.is_voxel:
+            if self._buffers is None:
+                self._buffers = VoxelBuffers.allocate(self.cfg.grid, net.voxel)
+            vox = voxelize(points, self.cfg.grid, net.voxel, self._buffers)
+            features, cells, n_points = vox.points, vox.coords, vox.n_points
+        else:
+            if self._buffers is None:
+                self._buffers = PillarBuffers.allocate(self.cfg.grid, net.n_point_features)
+            pil = pillarize(points, self.cfg.grid, self._buffers, net.use_pillar_z_offset)
+            features, cells, n_points = pil.features, pil.cells, pil.n_points
         targets = assign_targets(self._anchors, self._anchor_labels, boxes, labels, self.cfg, self.assigner)
-        return Sample(f.frame_id, pil.features.copy(), pil.cells.copy(), pil.n_points.copy(), boxes, labels, targets)
+        return Sample(f.frame_id, features.copy(), cells.copy(), n_points.copy(), boxes, labels, targets)
 
 
 def collate(samples: list[Sample]) -> Batch:

@@ -58,7 +58,7 @@ from .checkpoint import checkpoint_dict, read_checkpoint, read_model_checkpoint,
 from .data import FrameDataset, build_gt_database, collate
 from .eval.score import score_frames
 from .losses import detection_losses
-from .model import AgoPointPillars
+from .detectors import build_model
 from .plots import plot_losses
 from .eval.predict import EVAL_SCORE_THRESHOLD, load_gt_frames, predict_dataset
 from .targets import ASSIGNERS
@@ -177,7 +177,7 @@ def read_init_weights(path: Path, cfg_from_args: Callable[[ModelConfig], ModelCo
     source's (widen_head.py) so the run starts from the source's detections."""
     ckpt, saved_cfg = read_model_checkpoint(path)
     cfg = cfg_from_args(saved_cfg)
-    target = AgoPointPillars(cfg).state_dict()
+    target = build_model(cfg).state_dict()
     if partial:
         source = dict(ckpt["model"])
         widened: tuple[str, ...] = ()
@@ -256,7 +256,7 @@ def _split_exists(root: Path, split: str) -> bool:
 def run_training(data_root: str | Path, run_dir: str | Path, cfg: ModelConfig, tcfg: TrainConfig, *,
                  resume_from: dict | None = None, init_from: InitWeights | None = None, device: str = "cpu",
                  progress: bool = True, on_step: StepCallback | None = None,
-                 keep_epochs: bool = False) -> AgoPointPillars:
+                 keep_epochs: bool = False) -> torch.nn.Module:
     """Train cfg's model on data_root's train split into run_dir; returns the (unwrapped) model.
 
     resume_from: a checkpoint dict (read_checkpoint) whose config and train config equal
@@ -299,7 +299,7 @@ def run_training(data_root: str | Path, run_dir: str | Path, cfg: ModelConfig, t
         gt_frames = load_gt_frames(data_root, val_ds.frame_ids, progress)
 
     # 2. Model, optimizer, schedule; state from the checkpoint when resuming.
-    model = AgoPointPillars(cfg).to(dev)
+    model = build_model(cfg).to(dev)
     state = RunState()
     if resume_from is not None:
         model.load_state_dict(resume_from["model"], strict=True)

@@ -8,7 +8,7 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from agopp.runtime.config import VARIANTS, ModelConfig, NetworkConfig, eca_kernel_size  # noqa: E402
+from agopp.runtime.config import PILLAR_VARIANTS, ModelConfig, NetworkConfig, eca_kernel_size  # noqa: E402
 from agopp.runtime.pipeline.pillars import PillarBuffers, pillarize, scatter  # noqa: E402
 from agopp.trainer.model import (  # noqa: E402
     ECA,
@@ -46,7 +46,7 @@ def make_batch(cfg, seed=0, n_frames=2):
                      torch.from_numpy(cat[3]), n_frames)
 
 
-@pytest.mark.parametrize("variant", VARIANTS)
+@pytest.mark.parametrize("variant", PILLAR_VARIANTS)
 def test_every_variant_forward_backward(variant, tiny_config):
     cfg = dataclasses.replace(tiny_config, network=dataclasses.replace(tiny_config.network, variant=variant))
     torch.manual_seed(0)

@@ -27,14 +27,13 @@ from agopp.runtime.post.pothole_heights import pothole_label
 
 from ..checkpoint import load_model
 from ..data import FrameDataset, collate
-from ..model import AgoPointPillars
 from .score import EvalResult, FrameBoxes, load_gt_frame, score_frames
 
 EVAL_SCORE_THRESHOLD = 0.1
 
 
 @torch.no_grad()
-def predict_dataset(model: AgoPointPillars, cfg: ModelConfig, dataset: FrameDataset, *, device: str = "cpu",
+def predict_dataset(model: torch.nn.Module, cfg: ModelConfig, dataset: FrameDataset, *, device: str = "cpu",
                     batch_size: int = 4, score_threshold: float = EVAL_SCORE_THRESHOLD, workers: int = 0,
                     progress: bool = True) -> list[FrameBoxes]:
     """Every frame of `dataset` (in order) -> FrameBoxes predictions, vehicle frame, post-processed
@@ -73,7 +72,7 @@ def predict_dataset(model: AgoPointPillars, cfg: ModelConfig, dataset: FrameData
     return frames
 
 
-def _head_maps(model: AgoPointPillars, batch, device: str) -> list[HeadMaps]:
+def _head_maps(model: torch.nn.Module, batch, device: str) -> list[HeadMaps]:
     """The model over a batch -> one HeadMaps (numpy, batch axis 1) per frame."""
     maps = model(batch.to(device))
     cls, box, dirs = (m.float().cpu().numpy() for m in (maps.cls, maps.box, maps.dir))
