@@ -84,16 +84,33 @@ def test_train_resume_eval_and_export_refusal(variant, tiny_dataset, tmp_path, c
 @pytest.mark.slow
 @pytest.mark.parametrize("variant", VARIANTS)
 def test_small_overfit_recovers_the_boxes(variant, tiny_dataset, tmp_path):
-    """Two frames memorised: the loss falls by more than 4x and 3D AP@0.25 on those frames passes 25 per
-    class (as test_train.py's overfit of the pillar variants). One frame a step: 80 steps, enough for
-    the BatchNorm running statistics that eval mode uses to catch up with the weights."""
-    root = tiny_dataset
-    cfg = with_overrides(ModelConfig(), TINY + [f"network.variant={variant}"])
-    tcfg = TrainConfig(epochs=40, batch_size=1, lr=3e-3, workers=0, eval_every=40, augment=None, cache_frames=True,
-                       max_frames=2, val_split="train", seed=0)
-    run_training(root, tmp_path / "run", cfg, tcfg, progress=False)
+    """Two frames memorised: the loss falls by more than 20x and 3D AP@0.25 on those frames is that of
+    the ground truth inside the grid scored as predictions (R40 over a handful of boxes caps AP at
+    (n - 1) / 40; boxes centred outside the grid are not trained on). One frame a step, 80 steps: the BatchNorm running statistics that eval mode
+    uses need that many to catch up with the weights (40 steps of 2 frames recover few boxes).
+    One torch thread: on a CPU shared with other jobs, more make every step several times slower."""
+    from agopp.trainer.data import boxes_in_grid
+    from agopp.trainer.eval.score import FrameBoxes
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        cfg = with_overrides(ModelConfig(), TINY + [f"network.variant={variant}"])
+        tcfg = TrainConfig(epochs=40, batch_size=1, lr=3e-3, workers=0, eval_every=40, augment=None,
+                           cache_frames=True, max_frames=2, val_split="train", seed=0)
+        run_training(tiny_dataset, tmp_path / "run", cfg, tcfg, progress=False)
+        preds = predict_split(tmp_path / "run" / "model.pth", tiny_dataset, "train", progress=False)[:2]
+    finally:
+        torch.set_num_threads(threads)
     history = json.loads((tmp_path / "run" / "log.json").read_text())
-    assert history[-1]["loss_total"] < 0.25 * history[0]["loss_total"], [h["loss_total"] for h in history]
-    preds = predict_split(tmp_path / "run" / "model.pth", root, "train", progress=False)[:2]
-    result = score_frames(load_gt_frames(root, [p.frame_id for p in preds], False), preds).to_json_dict()
-    assert result["Pothole"]["3d@0.25"] > 25 and result["Tree"]["3d@0.25"] > 25, result
+    assert history[-1]["loss_total"] < history[0]["loss_total"] / 20, [h["loss_total"] for h in history]
+    gts = load_gt_frames(tiny_dataset, [p.frame_id for p in preds], False)
+    got = score_frames(gts, preds).to_json_dict()
+    # the boxes the model was trained on: centres inside the grid (data.boxes_in_grid)
+    seen = [boxes_in_grid(g.boxes, cfg) for g in gts]
+    ceiling = score_frames(gts, [FrameBoxes(g.frame_id, g.boxes[k], tuple(np.array(g.types)[k]), np.ones(k.sum()))
+                                 for g, k in zip(gts, seen)])
+    ceiling = ceiling.to_json_dict()
+    assert ceiling["Pothole"]["3d@0.25"] > 0 and ceiling["Tree"]["3d@0.25"] > 0
+    for name in ("Pothole", "Tree"):
+        assert got[name]["3d@0.25"] == ceiling[name]["3d@0.25"], (got, ceiling)
