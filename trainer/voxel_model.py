@@ -15,7 +15,7 @@ PointPillars backbone (transposed-conv up-sampling, no ECA), as the paper's base
               collapsed by a (D, 1, 1) conv to C
 
 Middle stage widths are network.voxel.middle_channels; stage 0 keeps z, each later one halves
-it (stride 2, padding 1: nz -> ceil(nz / 2)). Neither model exports to ONNX (docs/voxel-models.md).
+it (stride 2, padding 1: nz -> ceil(nz / 2)). agopp-export refuses both (ONNX: docs/voxel-models.md).
 """
 
 from __future__ import annotations
