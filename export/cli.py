@@ -50,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
             raise AgoppError("--int8 needs --calib ROOT: frames to calibrate the activation ranges on")
         # torch after the command line: --help, --version and a bad option need none
         try:
-            from agopp.trainer.checkpoint import load_model
+            from agopp.trainer.checkpoint import load_model, read_model_checkpoint
 
             from .onnx import export_fp32, parity
             from .quantize import quantize_model_dir
@@ -58,6 +58,11 @@ def main(argv: list[str] | None = None) -> int:
             if not is_torch_missing(e):
                 raise
             raise needs_torch("agopp-export") from None
+        _, saved_cfg = read_model_checkpoint(args.checkpoint)
+        if saved_cfg.network.is_voxel:
+            raise AgoppError(f"{args.checkpoint}: network.variant {saved_cfg.network.variant} is a PyTorch-only "
+                             "model; the runtime runs pillar models (pfn.onnx + backbone_head.onnx), see "
+                             "docs/voxel-models.md")
         model, cfg = load_model(args.checkpoint)
         cfg = with_post_overrides(cfg, args.set, "an export")
         out = Path(args.out)
