@@ -3,6 +3,8 @@ pillars and the same boxes from the same weights, or its ratio means nothing."""
 
 import dataclasses
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +23,7 @@ from benchmarks.baseline import BaselineDetector, numpy_backproject, numpy_pilla
 from tiny_models import spread_model  # noqa: E402
 
 SAMPLE = "runtime/data/sample"
+ROOT = Path(__file__).parents[1]
 
 
 def sample_frame(i=0):
@@ -106,14 +109,15 @@ def test_cpu_isa_from_the_flags_line():
 def test_hz_engines_two_calls_and_roofline_in_one_run(tmp_path, tiny_config):
     """A mirror-pass model: the batched default against --two-calls, each with every engine of
     --engines (interleaved frame by frame), the ISA and the backbone's share of a plain conv's GFLOP/s."""
-    from benchmarks.hz import main
-
     pytest.importorskip("openvino")
     cfg = with_overrides(tiny_config, ["post.mirror_pass=true"])
     export_fp32(spread_model(cfg), cfg, tmp_path / "m")
-    assert main(["--data", SAMPLE, "--model", str(tmp_path / "m"), "--frames", "4", "--warmup", "1", "--no-baseline",
-                 "--two-calls", "--engines", "onnxruntime,openvino", "--interleave",
-                 "--json", str(tmp_path / "hz.json")]) == 0
+    # in a child process: OpenVINO stays out of the shared test process (tests/runtime/test_engines.py)
+    r = subprocess.run([sys.executable, "-m", "benchmarks.hz", "--data", SAMPLE, "--model", str(tmp_path / "m"),
+                        "--frames", "4", "--warmup", "1", "--no-baseline", "--two-calls", "--engines",
+                        "onnxruntime,openvino", "--interleave", "--json", str(tmp_path / "hz.json")],
+                       capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 0, r.stderr[-3000:]
     out = json.loads((tmp_path / "hz.json").read_text())
     names = {"fp32", "fp32 two calls", "fp32 openvino", "fp32 two calls openvino"}
     assert set(out["hz"]) == names and set(out["cpu_ms"]) == names and min(out["cpu_ms"].values()) > 0

@@ -2,6 +2,7 @@
 step the two engines' rounding can differ by), the Detector gives the same boxes with either, and a
 missing or unknown engine is one clear error. The OpenVINO tests are skipped where it is not installed."""
 
+import os
 import subprocess
 import sys
 
@@ -14,6 +15,22 @@ from agopp.runtime.pipeline.detector import Detector
 from agopp.runtime.pipeline.engines import ENGINES, is_engine_installed, require_engine
 from agopp.runtime.pipeline.sessions import ModelSessions
 from agopp.runtime.sources.replay import DatasetReplay
+
+
+# OpenVINO stays out of the shared test process: with its runtime loaded there, a later in-process
+# signal test (tests/runtime/test_stop_signals.py, os.kill of the test process itself) died of a
+# segmentation fault. `agopp-run --engine openvino` itself stops on SIGTERM as it should (exit 143,
+# outputs whole: checked by hand). Each OpenVINO test runs itself again in a child pytest.
+IN_CHILD = os.environ.get("AGOPP_TEST_OPENVINO_CHILD") == "1"
+
+
+def passes_in_a_child(request) -> None:
+    pytest.importorskip("openvino")
+    r = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", request.node.nodeid],
+                       env={**os.environ, "AGOPP_TEST_OPENVINO_CHILD": "1"}, capture_output=True, text=True,
+                       cwd=request.config.rootpath)
+    assert r.returncode == 0, r.stdout[-4000:] + r.stderr[-2000:]
+    assert "1 passed" in r.stdout
 
 
 @pytest.fixture(scope="module")
@@ -34,8 +51,10 @@ def graph_inputs(frames):
 
 
 @pytest.mark.parametrize("precision", ["fp32", "int8"])
-def test_openvino_runs_the_same_graphs_as_onnxruntime(precision, frames):
-    pytest.importorskip("openvino")
+def test_openvino_runs_the_same_graphs_as_onnxruntime(precision, request):
+    if not IN_CHILD:
+        return passes_in_a_child(request)
+    frames = request.getfixturevalue("frames")
     ort = ModelSessions.open(DEFAULT_MODEL_DIR, precision)
     ov = ModelSessions.open(DEFAULT_MODEL_DIR, precision, engine="openvino")
     assert (ort.engine, ov.engine, ov.max_batch) == ("onnxruntime", "openvino", 2)
@@ -51,8 +70,10 @@ def test_openvino_runs_the_same_graphs_as_onnxruntime(precision, frames):
 
 
 @pytest.mark.parametrize("precision", ["fp32", "int8"])
-def test_the_detector_gives_the_same_boxes_with_openvino(precision, frames):
-    pytest.importorskip("openvino")
+def test_the_detector_gives_the_same_boxes_with_openvino(precision, request):
+    if not IN_CHILD:
+        return passes_in_a_child(request)
+    frames = request.getfixturevalue("frames")
     ort = Detector(DEFAULT_MODEL_DIR, precision)
     ov = Detector(DEFAULT_MODEL_DIR, precision, engine="openvino")
     assert ov.is_batched and ov.pfn_backend == "numba"  # the PFN's weights read back through OpenVINO
