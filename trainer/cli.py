@@ -4,12 +4,26 @@ then the torch side loads, or one line says it needs the train extra, exit 2."""
 
 from __future__ import annotations
 
+import importlib
 import sys
 
 from agopp.runtime.console import is_torch_missing, needs_torch
 from agopp.runtime.errors import AgoppError
 
 from .options import average_parser, check_train_options, train_parser
+
+
+def run_with_torch(module: str, command: str, args) -> int:
+    """Import the torch side `module` (a sibling of this one) and run its run_parsed(args); without
+    torch, one error line naming `command`, exit 2."""
+    try:
+        run_parsed = importlib.import_module(f".{module}", __package__).run_parsed
+    except ModuleNotFoundError as e:
+        if not is_torch_missing(e):
+            raise
+        print(f"error: {needs_torch(command)}", file=sys.stderr)
+        return 2
+    return run_parsed(args)
 
 
 def train_main(argv: list[str] | None = None) -> int:
@@ -19,23 +33,8 @@ def train_main(argv: list[str] | None = None) -> int:
     except AgoppError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    try:
-        from .train import run_parsed
-    except ModuleNotFoundError as e:
-        if not is_torch_missing(e):
-            raise
-        print(f"error: {needs_torch('agopp-train')}", file=sys.stderr)
-        return 2
-    return run_parsed(args)
+    return run_with_torch("train", "agopp-train", args)
 
 
 def average_main(argv: list[str] | None = None) -> int:
-    args = average_parser().parse_args(argv)
-    try:
-        from .weight_average import run_parsed
-    except ModuleNotFoundError as e:
-        if not is_torch_missing(e):
-            raise
-        print(f"error: {needs_torch('agopp-average')}", file=sys.stderr)
-        return 2
-    return run_parsed(args)
+    return run_with_torch("weight_average", "agopp-average", average_parser().parse_args(argv))
