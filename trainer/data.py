@@ -18,6 +18,7 @@ truth as per-frame arrays: no zero padding.
 from __future__ import annotations
 
 import copy
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -136,12 +137,15 @@ class FrameDataset(Dataset):
 
     def __init__(self, root: str | Path, split: str, cfg: ModelConfig, *, augment: AugmentConfig | None = None,
                  database: GTDatabase | None = None, use_velodyne: bool = False, max_frames: int | None = None,
-                 assigner: str = "nearest", seed: int = 0, cache_frames: bool = False, mirror_y: bool = False):
+                 assigner: str = "nearest", seed: int = 0, cache_frames: bool = False, mirror_y: bool = False,
+                 sensor_frame_ids: frozenset[str] | None = None):
         self.root = Path(root)
         self.cfg = cfg
         ids = read_imageset(root, split)
         self.frame_ids = ids[:max_frames] if max_frames else ids
         self.augment = augment
+        # frames outside this set get `augment` without its sensor part (TrainConfig.sensor_augment_split)
+        self.sensor_frame_ids = sensor_frame_ids
         self.database = database
         self.use_velodyne = use_velodyne
         self.assigner = assigner
@@ -182,7 +186,10 @@ class FrameDataset(Dataset):
             points, boxes = flip_y(points, boxes)
         if self.augment is not None:
             rng = np.random.default_rng((self.seed, self.epoch, i))
-            points, boxes, labels = augment_frame(points, boxes, labels, f.other_boxes, self.augment, rng,
+            aug = self.augment
+            if self.sensor_frame_ids is not None and f.frame_id not in self.sensor_frame_ids:
+                aug = dataclasses.replace(aug, sensor=None)
+            points, boxes, labels = augment_frame(points, boxes, labels, f.other_boxes, aug, rng,
                                                   self.database, f.frame_id, f.mount)
         inside = boxes_in_grid(boxes, self.cfg)
         boxes, labels = boxes[inside], labels[inside]

@@ -29,6 +29,7 @@ import math
 import os
 import sys
 import time
+import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -87,6 +88,12 @@ class TrainConfig:
     val_split: str = "val"
     # a new run gets the sensor augmentation; a saved config without the key keeps it off
     augment: AugmentConfig | None = field(default_factory=lambda: AugmentConfig(sensor=SensorAugmentConfig()))
+    # ImageSets/<split>.txt whose frames get the sensor augmentation; the rest of the training
+    # split only the geometric one. None: every frame. A mixed dataset's clean simulator frames
+    # can keep their own sensor while its wide frames are jittered further.
+    sensor_augment_split: str | None = None
+
+    ADDED_AFTER_FORMAT_1: typing.ClassVar[tuple[str, ...]] = ("sensor_augment_split",)
 
     def validate(self) -> "TrainConfig":
         if self.schedule not in SCHEDULES:
@@ -279,9 +286,11 @@ def run_training(data_root: str | Path, run_dir: str | Path, cfg: ModelConfig, t
     if tcfg.augment is not None and any(tcfg.augment.sample_counts):
         database = build_gt_database(data_root, tcfg.train_split, cfg, tcfg.use_velodyne, tcfg.max_frames,
                                      progress and is_main)
+    sensor_ids = (None if tcfg.sensor_augment_split is None
+                  else frozenset(read_imageset(data_root, tcfg.sensor_augment_split)))
     train_ds = FrameDataset(data_root, tcfg.train_split, cfg, augment=tcfg.augment, database=database,
                             use_velodyne=tcfg.use_velodyne, max_frames=tcfg.max_frames, assigner=tcfg.assigner,
-                            seed=tcfg.seed, cache_frames=tcfg.cache_frames)
+                            seed=tcfg.seed, cache_frames=tcfg.cache_frames, sensor_frame_ids=sensor_ids)
     if tcfg.cache_frames:  # loaded here once, so every epoch's forked workers inherit them
         for i in range(len(train_ds)):
             train_ds.frame(i)

@@ -164,3 +164,22 @@ def test_boxes_leaving_the_grid_are_dropped(root, tmp_path):
     cfg = ModelConfig()
     assert len(load_frame(r, "000000", cfg).gt_boxes) == len(labels) + 1
     assert len(FrameDataset(r, "train", cfg)[0].gt_boxes) == len(labels)
+
+
+def test_sensor_augmentation_only_on_the_frames_of_its_split(root, cfg):
+    from agopp.trainer.augment_sensor import SensorAugmentConfig
+
+    # every sensor step certain, so a frame that gets it cannot come out as without it
+    sensor = SensorAugmentConfig(depth_noise_probability=1.0, dropout_probability=1.0, dropout_max_fraction=0.5)
+    full = AugmentConfig(sample_counts=(0, 0), sensor=sensor)
+    plain = AugmentConfig(sample_counts=(0, 0), sensor=None)
+    ids = FrameDataset(root, "train", cfg).frame_ids
+    mixed = FrameDataset(root, "train", cfg, augment=full, seed=5, sensor_frame_ids=frozenset(ids[:1]))
+    with_sensor = FrameDataset(root, "train", cfg, augment=full, seed=5)
+    without = FrameDataset(root, "train", cfg, augment=plain, seed=5)
+    np.testing.assert_array_equal(mixed[0].features, with_sensor[0].features)
+    for i in range(1, len(ids)):
+        np.testing.assert_array_equal(mixed[i].features, without[i].features)
+        np.testing.assert_array_equal(mixed[i].gt_boxes, without[i].gt_boxes)
+    assert len(with_sensor[1].features) != len(without[1].features) or \
+        not np.array_equal(with_sensor[1].features, without[1].features)
