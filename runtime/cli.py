@@ -1,11 +1,13 @@
 """agopp-run: frames from a source through the Detector into the sinks.
 
     agopp-run --replay PATH [--split test] | --camera oak|orbbec [--resolution 640x400] [--fps 30]
+              | --camera ros2 --depth-topic T [--info-topic T]               (ROS 2 over DDS)
               [--mount height=1.2,pitch=18 | FILE.yaml | auto] [--mount-frames 10]
               [--depth-topic T] [--color-topic T] [--rate recorded|full]      (bags)
               [--model DIR] [--precision fp32|int8] [--loop] [--max-frames N]
               [--jsonl FILE|-] [--kitti-out DIR] [--record DIR]
               [--video FILE.mp4] [--video-fps F] [--rerun FILE.rrd] [--snapshot DIR [--snapshot-frames 0,10]]
+              [--ros2] [--ros2-bag DIR] [--foxglove [HOST:]PORT] [--foxglove-mcap FILE]   (runtime/ros2_options.py)
 
 PATH is a dataset root, a depth folder, a ROS 1 .bag, a ROS 2 bag folder (or its .db3 /
 .mcap file), or `sample` (the shipped sample). Every sink is closed in a `finally`, so a run
@@ -32,6 +34,8 @@ from .console import add_version, check_ranges, notice_first_compile, progress
 from .errors import AgoppError
 from .model_files import DEFAULT_MODEL_DIR, SAMPLE_DIR, default_precision
 from .pipeline.engines import DEFAULT_ENGINE, ENGINES
+from .ros2_options import EPILOG as ROS2_EPILOG
+from .ros2_options import Ros2Session, add_ros2_arguments, check_ros2_options, needs_session, open_ros2_source, ros2_sinks
 from .sinks.context import SinkContext
 from .sinks.jsonl import JSONL_RULE, JsonlSink
 from .sinks.kitti import KittiSink
@@ -60,7 +64,9 @@ ranges (checked before anything opens; outside: one `error:` line naming the opt
   --score-threshold within [0, 1]; --threads, --pixel-stride, --max-frames, --mount-frames >= 1;
   --fps, --video-fps > 0; --resolution at most 4096 a side; --mount height in (0, 10] m, pitch,
   roll, yaw within +-90 degrees, each key once; --snapshot-frames within the run's frames where
-  its length is known (a replay, or --max-frames)."""
+  its length is known (a replay, or --max-frames).
+
+""" + ROS2_EPILOG
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -69,7 +75,8 @@ def build_parser() -> argparse.ArgumentParser:
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--replay", metavar="PATH", help="a dataset root, a depth folder, a ROS 1 .bag or ROS 2 bag "
                                                       "('sample': the shipped sample)")
-    src.add_argument("--camera", choices=("oak", "orbbec"), help="a live camera: Luxonis OAK (depthai) or Orbbec")
+    src.add_argument("--camera", choices=("oak", "orbbec", "ros2"),
+                     help="a live camera: Luxonis OAK (depthai), Orbbec, or a ROS 2 depth topic (--depth-topic)")
     p.add_argument("--split", help="dataset split to replay (ImageSets/SPLIT.txt); default: every frame")
     p.add_argument("--mount", help="camera mount: height=H,pitch=P,roll=R,yaw=Y (metres, degrees), a YAML/JSON "
                                    "file with those keys, or 'auto' (estimated from the ground); overrides the "
@@ -77,7 +84,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mount-frames", type=int, default=10, help="frames --mount auto fits the ground in (default 10)")
     p.add_argument("--resolution", default="640x400", help="camera resolution WxH (default 640x400)")
     p.add_argument("--fps", type=float, default=30.0, help="camera frame rate (default 30)")
-    p.add_argument("--depth-topic", help="bag: the depth Image topic (default: the one in 16UC1/32FC1)")
+    p.add_argument("--depth-topic", help="bag: the depth Image topic (default: the one in 16UC1/32FC1); "
+                                         "--camera ros2: the topic to subscribe to")
     p.add_argument("--color-topic", help="bag: a colour Image topic registered to the depth, for intensity")
     p.add_argument("--rate", choices=("recorded", "full"), default="full",
                    help="bag: sleep to the recorded stamps, or run flat out (default)")
@@ -111,6 +119,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "(default track=1.2,wheel=0.25)")
     p.add_argument("--quiet", action="store_true", help="no progress bar (or progress lines, where stderr is not a "
                                                         "terminal) and no compile notice")
+    add_ros2_arguments(p)
     add_version(p)
     return p
 
@@ -136,6 +145,7 @@ def check_options(args: argparse.Namespace) -> None:
     parse_resolution(args.resolution)
     if args.snapshot:
         parse_snapshot_frames(args.snapshot_frames)
+    check_ros2_options(args)
 
 
 def frames_of(source, loop: bool, max_frames: int | None):
@@ -192,7 +202,7 @@ def check_snapshot_frames(args: argparse.Namespace, source) -> None:
                          f"frame ({n} frames, from 0)")
 
 
-def open_source(args: argparse.Namespace, mount):
+def open_source(args: argparse.Namespace, mount, session: Ros2Session | None = None):
     """The source the arguments name; a camera is opened (and fails) before any model loads."""
     from .geometry.frames import Mount
 
@@ -200,13 +210,16 @@ def open_source(args: argparse.Namespace, mount):
     # estimate before anything uses it.
     given = Mount(1.0) if mount == AUTO else mount
     if args.camera:
+        is_ros2 = args.camera == "ros2"
         for flag, bad in (("--split", args.split), ("--loop", args.loop), ("--kitti-out", args.kitti_out),
-                          ("--depth-topic", args.depth_topic), ("--color-topic", args.color_topic)):
+                          ("--depth-topic", args.depth_topic and not is_ros2), ("--color-topic", args.color_topic)):
             if bad:
                 raise AgoppError(f"{flag} does not apply to a live camera")
         if mount is None:
             raise AgoppError("a camera has no mount of its own: give --mount height=...,pitch=...,roll=... "
                              "(or a mount file, or --mount auto)")
+        if is_ros2:
+            return open_ros2_source(args, session, given)
         size = parse_resolution(args.resolution)
         if args.camera == "oak":
             from .sources.camera_oak import OakCamera
@@ -246,16 +259,16 @@ class Sinks:
     """Every output of a run, each written the same way (runtime/sinks/context.py); close() closes
     each, even when one of them fails."""
 
-    def __init__(self, args: argparse.Namespace, class_names):
+    def __init__(self, args: argparse.Namespace, class_names, session: Ros2Session | None = None):
         self.items = []
         try:
-            self._open(args, class_names)
+            self._open(args, class_names, session)
         except BaseException:  # a sink refused, or a stop while a FIFO waits for its reader
             with contextlib.suppress(Exception):
                 self.close()  # those opened so far; the first error is the one to report
             raise
 
-    def _open(self, args: argparse.Namespace, class_names) -> None:
+    def _open(self, args: argparse.Namespace, class_names, session: Ros2Session | None) -> None:
         if args.kitti_out:
             self.items.append(KittiSink(args.kitti_out))
         if args.record:
@@ -274,6 +287,7 @@ class Sinks:
             from .sinks.rerun import RerunSink
 
             self.items.append(RerunSink(args.rerun, class_names))
+        self.items.extend(ros2_sinks(args, session, class_names))
         if args.jsonl:  # made last (written first): a sink refused above leaves no JSON lines file
             self.items.insert(0, JsonlSink(args.jsonl))
 
@@ -297,16 +311,17 @@ def run(args: argparse.Namespace, stop: StopSignals | None = None) -> int:
     stop = stop or StopSignals()  # not entered: no handlers, and deferred() only counts
     check_options(args)
     mount = parse_mount_argument(args.mount)
-    source = open_source(args, mount)
+    session = Ros2Session(args) if needs_session(args) else None
+    source = open_source(args, mount, session)
     try:
-        return _run(args, source, mount, stop)
+        return _run(args, source, mount, stop, session)
     finally:
         close = getattr(source, "close", None)
         if close is not None:
             close()
 
 
-def _run(args, source, mount, stop: StopSignals) -> int:
+def _run(args, source, mount, stop: StopSignals, session: Ros2Session | None = None) -> int:
     if args.kitti_out and source.kind != "dataset":
         raise AgoppError("--kitti-out needs a dataset replay (frame ids and calibs to write per frame)")
     check_snapshot_frames(args, source)
@@ -328,7 +343,7 @@ def _run(args, source, mount, stop: StopSignals) -> int:
     wall_ms = []
     disconnected = stopped = sinks = None
     try:
-        sinks = Sinks(args, names)  # in here: a stop while a FIFO waits for its reader is a stop too
+        sinks = Sinks(args, names, session)  # in here: a stop while a FIFO waits for its reader is a stop too
         from .pipeline.backproject import kernel_is_cached
 
         notice_first_compile(kernel_is_cached(), args.quiet)
