@@ -48,6 +48,8 @@ from agopp.runtime.pipeline.sessions import read_model_config
 from agopp.runtime.sources.replay import DatasetReplay
 from agopp.runtime.timing import STAGES
 
+from agopp.runtime.formats.atomic import atomic_path
+
 from .report import emit_json
 
 
@@ -92,6 +94,7 @@ def timed_frames(detectors: list[Detector], frames: list) -> list[dict]:
     wall: list[list[float]] = [[] for _ in detectors]
     cpu: list[list[float]] = [[] for _ in detectors]
     counts: list[list[int]] = [[] for _ in detectors]
+    boxes: list[list] = [[] for _ in detectors]  # (boxes, labels, scores) per frame, for the exact check
     for f in frames:
         for i, det in enumerate(detectors):
             c0, t0 = time.process_time(), time.perf_counter()
@@ -99,11 +102,12 @@ def timed_frames(detectors: list[Detector], frames: list) -> list[dict]:
             wall[i].append((time.perf_counter() - t0) * 1e3)
             cpu[i].append((time.process_time() - c0) * 1e3)
             counts[i].append(len(d))
+            boxes[i].append((d.boxes, d.labels, d.scores))
     out = []
-    for det, w, c_ms, c in zip(detectors, wall, cpu, counts):
+    for det, w, c_ms, c, b in zip(detectors, wall, cpu, counts, boxes):
         p50 = det.timer.percentiles(50)
         out.append({"wall_ms": w, "cpu_ms": float(np.median(c_ms)), "stages_p50": {s: p50[s] for s in STAGES},
-                    "detections": c,
+                    "detections": c, "boxes": b,
                     "mirror_pass": det.mirror_pass, "pfn_backend": det.pfn_backend, "batched": det.is_batched})
     return out
 
@@ -128,6 +132,51 @@ def run_baseline(checkpoint: Path, frames: list, threads: int, warmup: int) -> d
         wall.append((time.perf_counter() - t0) * 1e3)
         counts.append(len(boxes))
     return {"wall_ms": wall, "detections": counts}
+
+
+def save_detections(path: Path, frames: list, runs: dict) -> None:
+    """Every setup's boxes, labels and scores on every frame, as a .npz (keys "SETUP|FRAME|boxes" ...,
+    and "frame_ids"), for a later run's exact check (--compare-detections)."""
+    arrays = {"frame_ids": np.array([f.frame_id for f in frames])}
+    for name, r in runs.items():
+        for i, (boxes, labels, scores) in enumerate(r["boxes"]):
+            arrays[f"{name}|{i}|boxes"], arrays[f"{name}|{i}|labels"], arrays[f"{name}|{i}|scores"] = \
+                boxes, labels, scores
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez(fh, **arrays)
+
+
+def load_saved_detections(path: Path, frames: list):
+    """A save_detections file for these frames, else ValueError (read before any frame is timed)."""
+    try:
+        saved = np.load(path)
+        frame_ids = [str(x) for x in saved["frame_ids"]]
+    except (OSError, ValueError, KeyError) as err:
+        raise ValueError(f"{path}: not a file of --save-detections ({err})") from None
+    if frame_ids != [f.frame_id for f in frames]:
+        raise ValueError(f"{path}: saved for other frames than this run's (--data, --split, --frames)")
+    return saved
+
+
+def compare_detections(saved, runs: dict) -> dict:
+    """Per setup that the saved run also has: whether its boxes, labels and scores are the saved ones
+    bit for bit on every frame, and the largest difference where they are not (inf: another count)."""
+    out = {}
+    for name, r in runs.items():
+        if f"{name}|0|boxes" not in saved:
+            continue
+        same, max_diff = True, 0.0
+        for i, got in enumerate(r["boxes"]):
+            want = tuple(saved[f"{name}|{i}|{k}"] for k in ("boxes", "labels", "scores"))
+            if any(g.shape != w.shape for g, w in zip(got, want)):
+                same, max_diff = False, float("inf")
+            elif not all(np.array_equal(g, w) for g, w in zip(got, want)):
+                same = False
+                max_diff = max(max_diff, *(float(np.abs(g.astype(np.float64) - w).max(initial=0.0))
+                                          for g, w in zip(got, want)))
+        out[name] = {"identical": same, "max_abs_diff": max_diff}
+    return out
 
 
 def summarize(wall_ms: list[float]) -> dict:
@@ -199,6 +248,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-roofline", action="store_true", help="skip the convolution-throughput measurement")
     p.add_argument("--interleave", action="store_true",
                    help="run every frame through each setup in turn, not one setup after another (a shared machine)")
+    p.add_argument("--save-detections", type=Path, default=None, metavar="NPZ",
+                   help="write every setup's detections on every frame, for a later run's --compare-detections")
+    p.add_argument("--compare-detections", type=Path, default=None, metavar="NPZ",
+                   help="check each setup's detections bit for bit against a saved run's (same frames)")
     p.add_argument("--json", type=Path, default=None)
     return p
 
@@ -209,6 +262,11 @@ def main(argv: list[str] | None = None) -> int:
     for e in engines:
         require_engine(e)  # an unknown or missing engine before any frame is read
     frames = load_frames(args.data, args.split, args.frames)
+    try:
+        saved = load_saved_detections(args.compare_detections, frames) if args.compare_detections else None
+    except ValueError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
     precisions = [p for p in ("fp32", "int8") if all(f.is_file() for f in model_files(args.model, p))]
     out: dict = {"hz": {}, "default": default_precision(args.model), "latency_ms": {}, "cpu_ms": {}, "stages_ms": {},
                  "mirror_pass": {}, "pfn_backend": {}, "batched": {}, "engine": {}, "threads": args.threads,
@@ -280,6 +338,13 @@ def main(argv: list[str] | None = None) -> int:
     # another engine, or two calls, against the reference on the same frames: the same box count on each
     out["same_counts_as_reference"] = {n: runs[n]["detections"] == runs[ref]["detections"]
                                        for n, ref in reference.items() if n != ref and ref in runs}
+    if args.save_detections:
+        save_detections(args.save_detections, frames, runs)
+    if args.compare_detections:
+        out["same_detections_as_saved"] = compare_detections(saved, runs)
+        for name, c in out["same_detections_as_saved"].items():
+            print(f"{name}: {'identical to' if c['identical'] else 'DIFFERENT from'} {args.compare_detections}"
+                  + ("" if c["identical"] else f" (max abs diff {c['max_abs_diff']:.3g})"), file=sys.stderr)
     if not args.no_roofline:
         out["roofline"] = roofline(args.model, args.threads, out["stages_ms"], runs)
         for name, r in (out["roofline"] or {}).get("setups", {}).items():

@@ -117,52 +117,82 @@ def start_numba_threads() -> int:
         del os.environ["OMP_WAIT_POLICY"]
 
 
-# The pillars are split into one block per numba thread, each with its own scratch vectors (an
+# The pillars are split into one block per numba thread, each with its own scratch vector (an
 # allocation per pillar would cost more than the pillar): on two cores the frame's PFN halves.
+# A point's 9 or 10 features are read into scalars once, and each channel's sum runs over them in
+# one expression, in feature order: the loop over channels then keeps no running sum in memory, so
+# it vectorizes without the aliasing checks that cost more than its arithmetic at C = 32 (1.4x on
+# the EPYC of issue 24). The sum is bias + x0 w0 + x1 w1 + ..., the order of the loop it replaced,
+# so the vectors are that loop's bit for bit (tests/runtime/test_pillar_net.py). Only F = 9 or 10
+# (runtime/pipeline/pillars.py's features) is taken; _check refuses another F.
 @njit(cache=True, fastmath=True, parallel=True)
 def _pillar_vectors_kernel(features, n_points, weight, bias, out, n_blocks):
     F, C = weight.shape
     P = n_points.shape[0]
+    has_zp = F == 10
     for b in prange(n_blocks):
-        z = np.empty(C, np.float32)
         best = np.empty(C, np.float32)
         for p in range(b * P // n_blocks, (b + 1) * P // n_blocks):
             best[:] = -np.inf
             for k in range(n_points[p]):
-                z[:] = bias
-                for f in range(F):
-                    x = features[p, k, f]
-                    for c in range(C):
-                        z[c] += x * weight[f, c]
+                x0, x1, x2, x3, x4 = features[p, k, 0], features[p, k, 1], features[p, k, 2], features[p, k, 3], \
+                    features[p, k, 4]
+                x5, x6, x7, x8 = features[p, k, 5], features[p, k, 6], features[p, k, 7], features[p, k, 8]
+                x9 = features[p, k, 9] if has_zp else np.float32(0.0)
                 for c in range(C):
-                    best[c] = max(best[c], z[c])
+                    z = bias[c]
+                    z += x0 * weight[0, c]
+                    z += x1 * weight[1, c]
+                    z += x2 * weight[2, c]
+                    z += x3 * weight[3, c]
+                    z += x4 * weight[4, c]
+                    z += x5 * weight[5, c]
+                    z += x6 * weight[6, c]
+                    z += x7 * weight[7, c]
+                    z += x8 * weight[8, c]
+                    if has_zp:
+                        z += x9 * weight[9, c]
+                    best[c] = max(best[c], z)
             for c in range(C):
                 out[p, c] = max(best[c], np.float32(0.0))
 
 
+# The same with the mirrored pass's vectors: the features that keep their sign under y -> -y (0, 2,
+# 3, 4, 6, 7, 9) sum into z_even from the bias, those that flip (Y_FEATURES: 1, 5, 8) into z_odd from
+# 0, each in feature order; the weights of the other group are zero in weight_even / weight_odd and
+# are skipped (a zero term adds exactly nothing), so each pass reads 9 or 10 weights per channel,
+# not twice that.
 @njit(cache=True, fastmath=True, parallel=True)
 def _pillar_vectors_mirrored_kernel(features, n_points, weight_even, weight_odd, bias, out, out_mirrored, n_blocks):
     F, C = weight_even.shape
     P = n_points.shape[0]
+    has_zp = F == 10
     for b in prange(n_blocks):
-        z_even = np.empty(C, np.float32)
-        z_odd = np.empty(C, np.float32)
         best = np.empty(C, np.float32)
         best_m = np.empty(C, np.float32)
         for p in range(b * P // n_blocks, (b + 1) * P // n_blocks):
             best[:] = -np.inf
             best_m[:] = -np.inf
             for k in range(n_points[p]):
-                z_even[:] = bias
-                z_odd[:] = 0.0
-                for f in range(F):
-                    x = features[p, k, f]
-                    for c in range(C):
-                        z_even[c] += x * weight_even[f, c]
-                        z_odd[c] += x * weight_odd[f, c]
+                x0, x1, x2, x3, x4 = features[p, k, 0], features[p, k, 1], features[p, k, 2], features[p, k, 3], \
+                    features[p, k, 4]
+                x5, x6, x7, x8 = features[p, k, 5], features[p, k, 6], features[p, k, 7], features[p, k, 8]
+                x9 = features[p, k, 9] if has_zp else np.float32(0.0)
                 for c in range(C):
-                    best[c] = max(best[c], z_even[c] + z_odd[c])
-                    best_m[c] = max(best_m[c], z_even[c] - z_odd[c])
+                    z_even = bias[c]
+                    z_even += x0 * weight_even[0, c]
+                    z_even += x2 * weight_even[2, c]
+                    z_even += x3 * weight_even[3, c]
+                    z_even += x4 * weight_even[4, c]
+                    z_even += x6 * weight_even[6, c]
+                    z_even += x7 * weight_even[7, c]
+                    if has_zp:
+                        z_even += x9 * weight_even[9, c]
+                    z_odd = x1 * weight_odd[1, c]
+                    z_odd += x5 * weight_odd[5, c]
+                    z_odd += x8 * weight_odd[8, c]
+                    best[c] = max(best[c], z_even + z_odd)
+                    best_m[c] = max(best_m[c], z_even - z_odd)
             for c in range(C):
                 out[p, c] = max(best[c], np.float32(0.0))
                 out_mirrored[p, c] = max(best_m[c], np.float32(0.0))
@@ -174,6 +204,8 @@ def _n_blocks(n_pillars: int) -> int:
 
 def _check(features: np.ndarray, n_points: np.ndarray, affine: PfnAffine, out: np.ndarray) -> None:
     P = len(n_points)
+    if affine.weight.shape[0] not in (9, 10):
+        raise ValueError(f"the kernels take 9 or 10 point features, the weights have {affine.weight.shape[0]}")
     if features.dtype != np.float32 or features.ndim != 3 or features.shape[0] != P \
             or features.shape[2] != affine.weight.shape[0]:
         raise ValueError(f"features must be ({P}, M, {affine.weight.shape[0]}) float32, got "

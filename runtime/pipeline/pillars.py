@@ -28,7 +28,7 @@ from ..arrays import Pillars
 from ..config import GridConfig
 
 # The features that change sign when the cloud is mirrored in y (y, yc, yp): the rest keep theirs.
-Y_FEATURES = (1, 5, 8)
+Y_FEATURES = (1, 5, 8)  # spelt out in pillar_net._pillar_vectors_mirrored_kernel
 
 
 @dataclass(frozen=True)

@@ -99,6 +99,27 @@ def test_mirrored_vectors_are_the_vectors_of_the_y_negated_features(rng):
     np.testing.assert_allclose(vec_m, numpy_pfn(affine.weight, affine.bias, features * signs, n_points), atol=2e-5)
 
 
+@pytest.mark.parametrize("F", [9, 10])
+def test_kernels_equal_numpy_exactly_where_float32_sums_are_exact(rng, F):
+    """Features and weights on a coarse binary grid (integers, eighths) keep every partial sum exact
+    in float32 whatever the order or FMA: the kernels, which spell out each feature (the mirrored one
+    splits them into the y-odd 1, 5, 8 and the rest), must then equal numpy to the bit."""
+    C, M, P = 40, 16, 500
+    weight = (rng.integers(-16, 17, (F, C)) / 8).astype(np.float32)
+    bias = (rng.integers(-64, 65, C) / 8).astype(np.float32)
+    affine = PfnAffine(weight, bias)
+    n_points = rng.integers(1, M + 1, size=P).astype(np.int32)
+    features = rng.integers(-20, 21, (P, M, F)).astype(np.float32)
+    features *= (np.arange(M)[None, :] < n_points[:, None])[..., None]
+    out = pillar_vectors(features, n_points, affine, np.empty((P, C), np.float32))
+    vec, vec_m = pillar_vectors_and_mirrored(features, n_points, affine, np.empty((P, C), np.float32),
+                                             np.empty((P, C), np.float32))
+    want = numpy_pfn(weight, bias, features, n_points)
+    np.testing.assert_array_equal(out, want)
+    np.testing.assert_array_equal(vec, want)
+    np.testing.assert_array_equal(vec_m, numpy_pfn(weight, bias, features * mirror_feature_signs(F), n_points))
+
+
 @pytest.mark.parametrize("use_zp", [False, True])
 def test_mirrored_pillars_are_the_pillars_of_the_mirrored_cloud(rng, use_zp):
     grid = GridConfig(x_range_m=(0.0, 2.56), y_range_m=(-1.28, 1.28), z_range_m=(-0.5, 2.5), pillar_size_m=0.08,
@@ -163,6 +184,9 @@ def test_pillar_vectors_refuse_bad_buffers(rng):
         pillar_vectors(features[:, :, :9], n_points, affine, np.empty((5, 4), np.float32))
     with pytest.raises(ValueError, match="n_points must be"):
         pillar_vectors(features, np.zeros(5, np.int32), affine, np.empty((5, 4), np.float32))
+    with pytest.raises(ValueError, match="9 or 10 point features"):
+        pillar_vectors(np.zeros((5, 16, 11), np.float32), n_points,
+                       PfnAffine(np.zeros((11, 4), np.float32), np.zeros(4, np.float32)), np.empty((5, 4), np.float32))
 
 
 SLEEPING_WORKERS = """
