@@ -39,6 +39,7 @@ class PillarBuffers:
     cells: np.ndarray  # (max_pillars, 2) int32
     n_points: np.ndarray  # (max_pillars,) int32
     pillar_of_cell: np.ndarray  # (ny, nx) int32: pillar index, -1 empty, -2 past max_pillars
+    cell_of_point: np.ndarray  # (max_points,) int32 scratch: a point's flat cell iy * nx + ix, -1 outside
 
     @classmethod
     def allocate(cls, grid: GridConfig, n_point_features: int) -> "PillarBuffers":
@@ -50,52 +51,73 @@ class PillarBuffers:
             np.zeros((grid.max_pillars, 2), np.int32),
             np.zeros(grid.max_pillars, np.int32),
             np.full((ny, nx), -1, np.int32),
+            np.empty(max(grid.max_points, 1), np.int32),
         )
 
 
+# A point's cell in a loop of its own, before the loop that assigns points to pillars in order: with
+# no dependence from one point to the next it vectorizes (the two float64 divisions were most of the
+# old single loop's time: 1.0 -> 0.74 ms for the sample's 79k points). Same formula, same cells.
 @njit(cache=True)
-def _pillarize_kernel(points, lo, hi, size, use_zp, pillar_of_cell, features, cells, n_points):
+def _cells_of_points(points, start, stop, lo, hi, size, ny, nx, out):
+    for i in range(start, stop):
+        x = np.float64(points[i, 0])
+        y = np.float64(points[i, 1])
+        z = np.float64(points[i, 2])
+        if lo[0] <= x < hi[0] and lo[1] <= y < hi[1] and lo[2] <= z < hi[2]:
+            ix = min(int(np.floor((x - lo[0]) / size)), nx - 1)
+            iy = min(int(np.floor((y - lo[1]) / size)), ny - 1)
+            out[i - start] = iy * nx + ix
+        else:
+            out[i - start] = -1
+
+
+@njit(cache=True)
+def _pillarize_kernel(points, lo, hi, size, use_zp, pillar_of_cell, cell_of_point, features, cells, n_points):
     ny, nx = pillar_of_cell.shape
     max_pillars, M, F = features.shape
     pillar_of_cell[:, :] = -1
+    pillar_of_flat_cell = pillar_of_cell.reshape(-1)  # a view
     n_pillars = 0
     n_dropped_points = 0
     n_dropped_pillars = 0
     n_in_dropped = 0
     n_outside = 0
-    # 1. Assign points to pillars in input order, keeping the first M of each.
-    for i in range(points.shape[0]):
-        x = np.float64(points[i, 0])
-        y = np.float64(points[i, 1])
-        z = np.float64(points[i, 2])
-        if not (lo[0] <= x < hi[0] and lo[1] <= y < hi[1] and lo[2] <= z < hi[2]):
-            n_outside += 1
-            continue
-        ix = min(int(np.floor((x - lo[0]) / size)), nx - 1)
-        iy = min(int(np.floor((y - lo[1]) / size)), ny - 1)
-        p = pillar_of_cell[iy, ix]
-        if p == -2:
-            n_in_dropped += 1
-            continue
-        if p == -1:
-            if n_pillars >= max_pillars:
-                pillar_of_cell[iy, ix] = -2
-                n_dropped_pillars += 1
+    # 1. Assign points to pillars in input order, keeping the first M of each; the cells come a
+    #    scratch-full at a time (a cloud larger than grid.max_points, as augmentation may make, too).
+    N = points.shape[0]
+    chunk = cell_of_point.shape[0]
+    for start in range(0, N, chunk):
+        stop = min(N, start + chunk)
+        _cells_of_points(points, start, stop, lo, hi, size, ny, nx, cell_of_point)
+        for i in range(start, stop):
+            cell = cell_of_point[i - start]
+            if cell < 0:
+                n_outside += 1
+                continue
+            p = pillar_of_flat_cell[cell]
+            if p == -2:
                 n_in_dropped += 1
                 continue
-            p = n_pillars
-            n_pillars += 1
-            pillar_of_cell[iy, ix] = p
-            cells[p, 0] = iy
-            cells[p, 1] = ix
-            n_points[p] = 0
-        k = n_points[p]
-        if k >= M:
-            n_dropped_points += 1
-            continue
-        for c in range(4):
-            features[p, k, c] = points[i, c]
-        n_points[p] = k + 1
+            if p == -1:
+                if n_pillars >= max_pillars:
+                    pillar_of_flat_cell[cell] = -2
+                    n_dropped_pillars += 1
+                    n_in_dropped += 1
+                    continue
+                p = n_pillars
+                n_pillars += 1
+                pillar_of_flat_cell[cell] = p
+                cells[p, 0] = cell // nx
+                cells[p, 1] = cell % nx
+                n_points[p] = 0
+            k = n_points[p]
+            if k >= M:
+                n_dropped_points += 1
+                continue
+            for c in range(4):
+                features[p, k, c] = points[i, c]
+            n_points[p] = k + 1
     # 2. Offsets from the kept points' mean and from the pillar's centre; zero the padding.
     z_centre = 0.5 * (lo[2] + hi[2])
     for p in range(n_pillars):
@@ -147,7 +169,7 @@ def pillarize(points: np.ndarray, grid: GridConfig, buffers: PillarBuffers, use_
     hi = np.array([grid.x_range_m[1], grid.y_range_m[1], grid.z_range_m[1]], np.float64)
     P, n_drop_pts, n_drop_pil, n_in_drop, n_out = _pillarize_kernel(
         points, lo, hi, float(grid.pillar_size_m), bool(use_pillar_z_offset),
-        buffers.pillar_of_cell, buffers.features, buffers.cells, buffers.n_points)
+        buffers.pillar_of_cell, buffers.cell_of_point, buffers.features, buffers.cells, buffers.n_points)
     return Pillars(buffers.features[:P], buffers.cells[:P], buffers.n_points[:P],
                    int(n_drop_pts), int(n_drop_pil), int(n_in_drop), int(n_out))
 

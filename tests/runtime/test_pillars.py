@@ -53,6 +53,26 @@ def test_pillarize_nine_features_matches_reference(seed, small_grid):
     assert_matches_reference(got, points, small_grid, use_zp=False)
 
 
+@pytest.mark.parametrize("max_points", [1, 700, 3000])
+def test_a_cloud_larger_than_max_points_gives_the_same_pillars(max_points, small_grid):
+    """The cells are found a scratch buffer (grid.max_points) at a time; an augmented cloud can be
+    larger, and every point must still count, in order."""
+    points = random_points(4, 3000, small_grid)
+    grid = dataclasses.replace(small_grid, max_points=max_points)
+    got = run(points, grid)
+    assert got.n_outside_points > 0 and got.n_dropped_points > 0
+    assert_matches_reference(got, points, grid)
+
+
+def test_nan_points_are_outside(small_grid):
+    points = random_points(5, 500, small_grid)
+    points[::7, 0] = np.nan
+    points[3::11, 2] = np.inf
+    got = run(points, small_grid)
+    assert_matches_reference(got, points, small_grid)
+    assert got.n_outside_points >= len(points[::7])
+
+
 def test_empty_cloud(small_grid):
     got = run(np.zeros((0, 4), np.float32), small_grid)
     assert got.features.shape == (0, 16, 10) and got.cells.shape == (0, 2) and got.n_points.shape == (0,)
