@@ -41,7 +41,7 @@ def add_ros2_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--ros2", action="store_true", help="publish detections, markers, the vehicle report and the "
                                                        "cloud on ROS 2 topics (DDS)")
     g.add_argument("--ros2-wait", type=float, default=None, metavar="S",
-                   help="--ros2: wait up to S seconds for a subscriber to the detections before the first frame")
+                   help="--ros2: wait up to S seconds for a subscriber on every topic before the first frame")
     g.add_argument("--ros2-bag", metavar="DIR", help="write the ROS 2 topics as a rosbag2 (MCAP) into the new folder DIR")
     g.add_argument("--ros2-bag-points", action="store_true", help="--ros2-bag: record the cloud too")
     g.add_argument("--ros2-namespace", default=None, metavar="NS", help="the topics' namespace (default /agopp)")

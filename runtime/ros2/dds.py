@@ -130,7 +130,10 @@ class DdsPublisher:
         return len(self.writer.get_matched_subscriptions())
 
     def wait_for_acks(self, timeout_s: float, duration) -> bool:
-        return bool(self.writer.wait_for_acks(duration(seconds=timeout_s)))
+        try:
+            return bool(self.writer.wait_for_acks(duration(seconds=timeout_s)))
+        except AttributeError:  # cyclonedds 11.0.1 raises this where it means to return False on a timeout
+            return False
 
 
 @dataclass

@@ -59,8 +59,8 @@ class Ros2Sink:
 
     def __init__(self, topics: Ros2Topics, transport, store: MessageStore, stamps: FrameStamps, qos: str,
                  wait_s: float = 0.0):
-        """wait_s: before the first frame, wait up to this long for a subscriber to the detections
-        (a volatile topic drops what is published before a subscriber is found)."""
+        """wait_s: before the first frame, wait up to this long for a subscriber on every topic
+        (a volatile topic drops what is published before its subscribers are found)."""
         self.topics = topics
         self.wait_s = wait_s
         self.transport = transport
@@ -72,9 +72,8 @@ class Ros2Sink:
 
     def write(self, frame: DepthFrame, detections: Detections, context: SinkContext) -> None:
         if self.n_frames == 0 and self.wait_s > 0:
-            detections_pub = self.publishers[DETECTIONS]
             deadline = time.monotonic() + self.wait_s
-            while detections_pub.n_matched() == 0 and time.monotonic() < deadline:
+            while any(p.n_matched() == 0 for p in self.publishers.values()) and time.monotonic() < deadline:
                 time.sleep(0.02)
         stamp_ns = self.stamps.stamp_ns(frame, context.has_stamp)
         for msgtype, cdr in frame_messages(self.store, self.topics, frame, detections, context, stamp_ns).items():

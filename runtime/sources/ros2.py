@@ -16,7 +16,8 @@
   to the first image, whose stamp is `stamp0_ns`, so outputs carry the input's stamps exactly
   (ros2.messages.FrameStamps).
 - QoS: sensor data (best effort) by default, what camera drivers publish with; `reliable` as an
-  option. `idle_s` > 0 ends the source (normally) once no image has come for that long, as when
+  option. The topics are subscribed when the run asks for its first frame (the model loaded and
+  warmed up), so no stale images queue up meanwhile. `idle_s` > 0 ends the source (normally) once no image has come for that long, as when
   `ros2 bag play` ends; 0 waits for ever (Ctrl-C ends the run, every output whole).
 """
 
@@ -66,8 +67,8 @@ class Ros2Source:
         self.info_topic = info_topic
         self.mount = mount
         self.idle_s = float(idle_s)
-        self.depth_sub = transport.subscriber(depth_topic, IMAGE, qos)
-        self.info_sub = transport.subscriber(info_topic, CAMERA_INFO, qos)
+        self.qos = qos
+        self.depth_sub = self.info_sub = None  # subscribed when the frames are first asked for
         self.stamp0_ns: int | None = None
         self.n_images = 0
 
@@ -77,6 +78,11 @@ class Ros2Source:
         return cls(transport, store, depth_topic, info_topic or info_topic_for(depth_topic), mount, qos, idle_s)
 
     def __iter__(self) -> Iterator[DepthFrame]:
+        # Subscribed here, after the model has loaded and warmed up: images from before would be stale,
+        # and a publisher that waits for its subscriber starts when this run can keep up.
+        if self.depth_sub is None:
+            self.depth_sub = self.transport.subscriber(self.depth_topic, IMAGE, self.qos)
+            self.info_sub = self.transport.subscriber(self.info_topic, CAMERA_INFO, self.qos)
         infos: deque[tuple[int, tuple[Intrinsics, int, int]]] = deque(maxlen=N_RECENT_INFO)
         pending: deque[_Pending] = deque()
         n_infos = 0

@@ -1,0 +1,109 @@
+"""agopp-run and real rclpy nodes over DDS, each in its own process, on a domain of their own.
+
+- `--replay sample --ros2`: an rclpy node receives one Detection3DArray per frame with the JSON
+  lines' boxes, and the markers, vehicle report and cloud of each frame.
+- `--camera ros2`: an rclpy node publishes the sample's depth and CameraInfo; agopp-run gives the
+  same detections as replaying the same frames from a depth folder, and its outputs carry the
+  input images' stamps exactly (--ros2-bag read back).
+"""
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from conftest import MOUNT, N_FRAMES, NODES, jsonl, new_domain_id, run_agopp
+
+pytest.importorskip("cyclonedds", reason="cyclonedds (the ros2 extra) is not installed")
+
+
+def start_node(args, env):
+    p = subprocess.Popen([sys.executable, str(NODES), *map(str, args)], env=env, stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    line = p.stdout.readline().strip()
+    if line != "ready":
+        p.kill()
+        raise AssertionError(f"rclpy node did not start: {line!r} {p.stderr.read()[-2000:]}")
+    return p
+
+
+def test_rclpy_receives_a_detection_array_per_frame(tmp_path, rclpy_env):
+    domain = new_domain_id()
+    got_path, lines_path = tmp_path / "got.json", tmp_path / "run.jsonl"
+    listener = start_node(["listen", got_path, 8, 120, "/agopp"], rclpy_env(domain))
+    try:
+        r = run_agopp(["--replay", "sample", "--ros2", "--ros2-domain", domain, "--ros2-wait", 30,
+                       "--jsonl", lines_path, "--quiet"])
+        assert r.returncode == 0, r.stderr
+        listener.wait(timeout=60)
+    finally:
+        listener.kill()
+    got, lines = json.loads(got_path.read_text()), jsonl(lines_path)
+    assert len(lines) == 8
+    assert [len(got[k]) for k in ("detections", "markers", "vehicle", "points")] == [8, 8, 8, 8]
+    stamps = [m["stamp_ns"] for m in got["detections"]]
+    assert stamps == sorted(set(stamps))  # one message per frame, in order
+    assert [p["stamp_ns"] for p in got["points"]] == stamps
+    n_boxes = 0
+    for msg, line, markers, vehicle in zip(got["detections"], lines, got["markers"], got["vehicle"]):
+        assert msg["frame_id"] == "base_link"
+        want = line["detections"]
+        assert [b["class"] for b in msg["boxes"]] == [w["class"] for w in want]
+        for b, w in zip(msg["boxes"], want):
+            x, y, z, dx, dy, dz, heading = w["box"]
+            # the JSON lines round to 4 decimals; the message carries the float32 values
+            assert b["score"] == pytest.approx(w["score"], abs=5e-5)
+            np.testing.assert_allclose(b["center"], [x, y, z], atol=5e-5)
+            np.testing.assert_allclose(b["size"], [dx, dy, dz], atol=5e-5)
+            np.testing.assert_allclose(b["quaternion"], [0, 0, math.sin(heading / 2), math.cos(heading / 2)],
+                                       atol=5e-5)
+        n_boxes += len(want)
+        # DELETEALL (3), then a CUBE (1) and a TEXT_VIEW_FACING (9) per box, then rows / potholes
+        assert markers[0][2] == 3
+        assert sum(1 for ns, kind, _ in markers if ns == "boxes" and kind == 1) == len(want)
+        assert sum(1 for ns, kind, _ in markers if ns == "labels" and kind == 9) == len(want)
+        assert sum(1 for ns, _, _ in markers if ns == "potholes") == len(line["potholes"])
+        assert vehicle["frame"] == line["frame"] and vehicle["stamp_ns"] == msg["stamp_ns"]
+        assert (vehicle["rows"], vehicle["potholes"]) == (line["rows"], line["potholes"])
+    assert n_boxes > 20  # the sample has boxes to compare
+    assert all(p["point_step"] == 16 and p["width"] > 1000 for p in got["points"])
+
+
+def test_ros2_source_gives_the_replays_detections_and_stamps(tmp_path, rclpy_env, sample_depth_folder):
+    folder, frames_json, frames = sample_depth_folder
+    want_path, got_path, bag = tmp_path / "replay.jsonl", tmp_path / "ros2.jsonl", tmp_path / "bag"
+    r = run_agopp(["--replay", folder, "--mount", MOUNT, "--jsonl", want_path, "--quiet"])
+    assert r.returncode == 0, r.stderr
+    domain = new_domain_id()
+    talker = start_node(["talk", frames_json, "/cam/depth/image_raw", 120], rclpy_env(domain))
+    try:
+        r = run_agopp(["--camera", "ros2", "--depth-topic", "/cam/depth/image_raw", "--ros2-input-qos", "reliable",
+                       "--ros2-domain", domain, "--mount", MOUNT, "--ros2-idle", 4,
+                       "--jsonl", got_path, "--ros2-bag", bag, "--quiet"])
+        assert r.returncode == 0, r.stderr
+        assert talker.wait(timeout=30) == 0
+    finally:
+        talker.kill()
+
+    from rosbags.highlevel import AnyReader
+
+    from agopp.runtime.ros2.messages import MessageStore
+
+    with AnyReader([bag], default_typestore=MessageStore().store) as reader:
+        conns = [c for c in reader.connections if c.topic == "/agopp/detections"]
+        msgs = [(t, reader.deserialize(raw, c.msgtype)) for c, t, raw in reader.messages(connections=conns)]
+    stamps = [f["stamp_ns"] for f in frames]
+    lead_in = stamps[0] - 1_000_000_000  # the talker's first image, lost or not (rclpy_nodes.py)
+    got_stamps = [t for t, _ in msgs]
+    assert got_stamps in (stamps, [lead_in, *stamps])
+    # the outputs carry each input image's header stamp, to the nanosecond
+    assert [m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec for _, m in msgs] == got_stamps
+    want, got = jsonl(want_path), jsonl(got_path)[len(got_stamps) - len(stamps):]
+    assert len(got) == len(want) == N_FRAMES
+    assert [g["detections"] for g in got] == [w["detections"] for w in want]
+    assert sum(len(w["detections"]) for w in want) > 10
+    t0 = got_stamps[0]
+    assert [g["t"] for g in got] == [round((s - t0) * 1e-9, 6) for s in stamps]
