@@ -7,8 +7,8 @@
         publishes each frame of FRAMES.json (depth PNG path, K, stamp) as a 16UC1 Image on TOPIC and a
         CameraInfo on its sibling camera_info, once a subscriber has matched both, after a lead-in
         copy of the first frame stamped a second earlier; prints "done"
-    python rclpy_nodes.py decode MSGTYPE IN.cdr
-        rclpy's deserialize_message over the bytes; prints the message as JSON
+    python rclpy_nodes.py decode FOLDER
+        rclpy's deserialize_message over each FOLDER/INDEX__pkg__msg__Type.cdr; prints them as JSON
 
 Run with tests/ros2/vision_msgs_build.rclpy_env (vision_msgs on the paths, the domain id set).
 """
@@ -124,14 +124,25 @@ def talk(frames_path, topic, timeout_s):
     rclpy.shutdown()
 
 
-def decode(msgtype, path):
+def decode(folder):
+    """Every FOLDER/NAME.cdr, NAME = INDEX__pkg__msg__Type: [[NAME, the message as JSON], ...];
+    a uint8 `data` field as {"n_bytes", "sha256"}."""
+    import hashlib
     import importlib
+    from pathlib import Path
 
     from rclpy.serialization import deserialize_message
 
-    pkg, kind, name = msgtype.split("/")
-    cls = getattr(importlib.import_module(f"{pkg}.{kind}"), name)
-    print(json.dumps(to_plain(deserialize_message(open(path, "rb").read(), cls))))
+    out = []
+    for path in sorted(Path(folder).glob("*.cdr")):
+        _, pkg, kind, name = path.stem.split("__")
+        msg = deserialize_message(path.read_bytes(), getattr(importlib.import_module(f"{pkg}.{kind}"), name))
+        plain = to_plain(msg)
+        if isinstance(plain.get("data"), list):
+            raw = bytes(plain["data"])
+            plain["data"] = {"n_bytes": len(raw), "sha256": hashlib.sha256(raw).hexdigest()}
+        out.append([path.stem, plain])
+    print(json.dumps(out))
 
 
 if __name__ == "__main__":
@@ -141,4 +152,4 @@ if __name__ == "__main__":
     elif cmd == "talk":
         talk(sys.argv[2], sys.argv[3], float(sys.argv[4]))
     elif cmd == "decode":
-        decode(sys.argv[2], sys.argv[3])
+        decode(sys.argv[2])
