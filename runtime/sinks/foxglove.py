@@ -132,7 +132,7 @@ class FoxgloveSink:
 
     @property
     def port(self) -> int | None:
-        return None if self.server is None else self.server.port()
+        return None if self.server is None else int(self.server.port)
 
     def write(self, frame: DepthFrame, detections: Detections, context: SinkContext) -> None:
         m = self.m
