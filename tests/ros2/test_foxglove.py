@@ -102,3 +102,28 @@ def test_a_websocket_client_gets_every_channel_and_the_mcap_has_them(tmp_path):
         assert len(frame_boxes) == len(want)
         for b, w in zip(frame_boxes, want):
             assert b == pytest.approx(w, abs=5e-5)
+
+
+def test_the_layout_in_docs_is_the_generated_one_and_names_only_our_channels():
+    from pathlib import Path
+
+    from agopp.runtime.sinks.foxglove_layout import layout_json
+
+    path = Path(__file__).resolve().parents[2] / "docs" / "foxglove_layout.json"
+    assert path.read_text() == layout_json() + "\n"  # python -m agopp.runtime.sinks.foxglove_layout docs/foxglove_layout.json
+    topics = set()
+
+    def walk(node):
+        if isinstance(node, dict):
+            for k, v in node.items():
+                if k in ("topics", "annotations"):
+                    topics.update(v)
+                elif k in ("imageTopic", "calibrationTopic", "topicPath"):
+                    topics.add(v)
+                walk(v)
+        elif isinstance(node, list):
+            for v in node:
+                walk(v)
+
+    walk(json.loads(path.read_text()))
+    assert topics and topics <= set(TOPICS)
