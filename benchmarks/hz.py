@@ -135,40 +135,45 @@ def run_baseline(checkpoint: Path, frames: list, threads: int, warmup: int) -> d
 
 
 def save_detections(path: Path, frames: list, runs: dict) -> None:
-    """Every setup's boxes, labels and scores on every frame, as a .npz (keys "SETUP|FRAME|boxes" ...,
-    and "frame_ids"), for a later run's exact check (--compare-detections)."""
-    arrays = {"frame_ids": np.array([f.frame_id for f in frames])}
+    """Every setup's boxes, labels and scores on each distinct frame (its first time through), as a
+    .npz with keys "SETUP|FRAME_ID|boxes" (labels, scores likewise), for a later run's exact check."""
+    arrays = {}
     for name, r in runs.items():
-        for i, (boxes, labels, scores) in enumerate(r["boxes"]):
-            arrays[f"{name}|{i}|boxes"], arrays[f"{name}|{i}|labels"], arrays[f"{name}|{i}|scores"] = \
-                boxes, labels, scores
+        for f, (boxes, labels, scores) in zip(frames, r["boxes"]):
+            key = f"{name}|{f.frame_id}|"
+            if key + "boxes" not in arrays:
+                arrays[key + "boxes"], arrays[key + "labels"], arrays[key + "scores"] = boxes, labels, scores
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as fh:
             np.savez(fh, **arrays)
 
 
-def load_saved_detections(path: Path, frames: list):
-    """A save_detections file for these frames, else ValueError (read before any frame is timed)."""
+def load_saved_detections(path: Path, frames: list) -> dict:
+    """A save_detections file that holds every frame of this run, else ValueError (read before any
+    frame is timed). -> {key: array}."""
     try:
-        saved = np.load(path)
-        frame_ids = [str(x) for x in saved["frame_ids"]]
-    except (OSError, ValueError, KeyError) as err:
+        with np.load(path) as z:
+            saved = {k: z[k] for k in z.files}
+    except (OSError, ValueError) as err:
         raise ValueError(f"{path}: not a file of --save-detections ({err})") from None
-    if frame_ids != [f.frame_id for f in frames]:
-        raise ValueError(f"{path}: saved for other frames than this run's (--data, --split, --frames)")
+    have = {k.split("|")[1] for k in saved}
+    missing = sorted({f.frame_id for f in frames} - have)
+    if missing:
+        raise ValueError(f"{path}: holds no detections of frame {missing[0]} (saved from other --data or --split)")
     return saved
 
 
-def compare_detections(saved, runs: dict) -> dict:
+def compare_detections(saved: dict, frames: list, runs: dict) -> dict:
     """Per setup that the saved run also has: whether its boxes, labels and scores are the saved ones
-    bit for bit on every frame, and the largest difference where they are not (inf: another count)."""
+    bit for bit on every frame (each repeat of a frame too), and the largest difference where they
+    are not (inf: another box count)."""
     out = {}
     for name, r in runs.items():
-        if f"{name}|0|boxes" not in saved:
+        if not any(k.startswith(name + "|") for k in saved):
             continue
         same, max_diff = True, 0.0
-        for i, got in enumerate(r["boxes"]):
-            want = tuple(saved[f"{name}|{i}|{k}"] for k in ("boxes", "labels", "scores"))
+        for f, got in zip(frames, r["boxes"]):
+            want = tuple(saved[f"{name}|{f.frame_id}|{k}"] for k in ("boxes", "labels", "scores"))
             if any(g.shape != w.shape for g, w in zip(got, want)):
                 same, max_diff = False, float("inf")
             elif not all(np.array_equal(g, w) for g, w in zip(got, want)):
@@ -341,7 +346,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.save_detections:
         save_detections(args.save_detections, frames, runs)
     if args.compare_detections:
-        out["same_detections_as_saved"] = compare_detections(saved, runs)
+        out["same_detections_as_saved"] = compare_detections(saved, frames, runs)
         for name, c in out["same_detections_as_saved"].items():
             print(f"{name}: {'identical to' if c['identical'] else 'DIFFERENT from'} {args.compare_detections}"
                   + ("" if c["identical"] else f" (max abs diff {c['max_abs_diff']:.3g})"), file=sys.stderr)

@@ -353,3 +353,31 @@ def test_pothole_gate_benchmark_scores_each_setting_as_the_scorer_does(tmp_path)
     assert off["false_potholes_per_frame"] == field["false_potholes_per_frame"]
     false = [r["false_potholes_per_frame"] for r in rows if r["noise_factor"] == 0.0]
     assert false == sorted(false, reverse=True)
+
+
+def test_hz_exact_check_against_saved_detections(tmp_path, tiny_config, capsys):
+    """--save-detections then --compare-detections: the same code gives the same boxes bit for bit; a
+    saved score moved by one float32 step is found; a file without this run's frames is refused."""
+    from benchmarks.hz import main
+
+    export_fp32(spread_model(tiny_config), tiny_config, tmp_path / "m")
+    args = ["--data", SAMPLE, "--model", str(tmp_path / "m"), "--frames", "10", "--warmup", "1", "--no-baseline",
+            "--no-roofline"]
+    assert main([*args, "--save-detections", str(tmp_path / "d.npz")]) == 0
+    assert main([*args, "--compare-detections", str(tmp_path / "d.npz"), "--json", str(tmp_path / "a.json")]) == 0
+    assert json.loads((tmp_path / "a.json").read_text())["same_detections_as_saved"] == {
+        "fp32": {"identical": True, "max_abs_diff": 0.0}}
+    with np.load(tmp_path / "d.npz") as z:
+        saved = {k: z[k] for k in z.files}
+    key = next(k for k in sorted(saved) if k.endswith("|scores") and len(saved[k]))
+    step = np.spacing(saved[key][0])
+    saved[key][0] = saved[key][0] + step
+    np.savez(tmp_path / "moved.npz", **saved)
+    assert main([*args, "--compare-detections", str(tmp_path / "moved.npz"), "--json", str(tmp_path / "b.json")]) == 0
+    got = json.loads((tmp_path / "b.json").read_text())["same_detections_as_saved"]["fp32"]
+    assert got["identical"] is False and got["max_abs_diff"] == pytest.approx(float(step), rel=1e-6)
+    np.savez(tmp_path / "other.npz", **{k: v for k, v in saved.items() if "|000003|" not in k})
+    capsys.readouterr()
+    assert main([*args, "--compare-detections", str(tmp_path / "other.npz")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "frame 000003" in err
