@@ -51,6 +51,7 @@ def import_foxglove():
     try:
         import foxglove
         import foxglove.channels
+        import foxglove.mcap
         import foxglove.messages
     except ImportError:
         raise AgoppError("--foxglove and --foxglove-mcap need foxglove-sdk, which is not installed: "
@@ -119,7 +120,9 @@ class FoxgloveSink:
         if self.mcap_path is not None:
             self.mcap_path.parent.mkdir(parents=True, exist_ok=True)
             self.partial_path = self.mcap_path.with_name(f".{self.mcap_path.stem}.partial.mcap")
-            self.writer = fg.open_mcap(self.partial_path, allow_overwrite=True, context=ctx)
+            # lz4, not the SDK's default zstd: zstd of a frame's cloud and images costs about 30 ms
+            options = fg.mcap.MCAPWriteOptions(compression=fg.mcap.MCAPCompression.Lz4)
+            self.writer = fg.open_mcap(self.partial_path, allow_overwrite=True, context=ctx, writer_options=options)
         if server is not None:
             host, port = server
             try:
