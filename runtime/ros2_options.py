@@ -163,9 +163,20 @@ def open_ros2_source(args: argparse.Namespace, session: Ros2Session, mount):
 
 
 def ros2_sinks(args: argparse.Namespace, session: Ros2Session | None, class_names) -> list:
-    """The sinks of --ros2, --ros2-bag, --foxglove and --foxglove-mcap, in that order."""
+    """The sinks of --foxglove / --foxglove-mcap, --ros2 and --ros2-bag, in that order: the server,
+    whose port may be taken, before anything that makes a file."""
     out = []
     try:
+        if args.foxglove or args.foxglove_mcap:
+            from .ros2.messages import FrameStamps
+            from .sinks.foxglove import FoxgloveSink, parse_host_port
+
+            server = parse_host_port(args.foxglove) if args.foxglove else None
+            stamps = session.stamps if session is not None else FrameStamps()
+            sink = FoxgloveSink(server, args.foxglove_mcap, class_names, stamps, args.ros2_frame_id or "base_link")
+            out.append(sink)
+            if server is not None:
+                print(f"foxglove: ws://{server[0]}:{sink.port}", file=sys.stderr)
         if args.ros2 or args.ros2_bag:
             from .sinks.ros2 import Ros2Topics
 
@@ -181,16 +192,6 @@ def ros2_sinks(args: argparse.Namespace, session: Ros2Session | None, class_name
 
             out.append(Ros2BagSink(args.ros2_bag, Ros2Topics(namespace, frame_id, args.ros2_bag_points),
                                    session.store, session.stamps))
-        if args.foxglove or args.foxglove_mcap:
-            from .ros2.messages import FrameStamps
-            from .sinks.foxglove import FoxgloveSink, parse_host_port
-
-            server = parse_host_port(args.foxglove) if args.foxglove else None
-            stamps = session.stamps if session is not None else FrameStamps()
-            sink = FoxgloveSink(server, args.foxglove_mcap, class_names, stamps, args.ros2_frame_id or "base_link")
-            out.append(sink)
-            if server is not None:
-                print(f"foxglove: ws://{server[0]}:{sink.port}", file=sys.stderr)
     except BaseException:
         for sink in out:
             sink.close()

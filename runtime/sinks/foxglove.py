@@ -117,19 +117,18 @@ class FoxgloveSink:
         self.calibration = ch.CameraCalibrationChannel("/agopp/calibration", context=ctx)
         self.tf = ch.FrameTransformsChannel("/tf", context=ctx)
         self.vehicle = fg.Channel("/agopp/vehicle", schema=VEHICLE_SCHEMA, context=ctx)
-        if self.mcap_path is not None:
-            self.mcap_path.parent.mkdir(parents=True, exist_ok=True)
-            self.partial_path = self.mcap_path.with_name(f".{self.mcap_path.stem}.partial.mcap")
-            # lz4, not the SDK's default zstd: zstd of a frame's cloud and images costs about 30 ms
-            options = fg.mcap.MCAPWriteOptions(compression=fg.mcap.MCAPCompression.Lz4)
-            self.writer = fg.open_mcap(self.partial_path, allow_overwrite=True, context=ctx, writer_options=options)
         if server is not None:
             host, port = server
             try:
                 self.server = fg.start_server(name="agopp", host=host, port=port, context=ctx)
             except Exception as e:  # the SDK raises its own error when the port is taken
-                self.close()
                 raise AgoppError(f"--foxglove {host}:{port}: cannot serve ({e})") from None
+        if self.mcap_path is not None:  # after the server: a port taken leaves no file
+            self.mcap_path.parent.mkdir(parents=True, exist_ok=True)
+            self.partial_path = self.mcap_path.with_name(f".{self.mcap_path.stem}.partial.mcap")
+            # lz4, not the SDK's default zstd: zstd of a frame's cloud and images costs about 30 ms
+            options = fg.mcap.MCAPWriteOptions(compression=fg.mcap.MCAPCompression.Lz4)
+            self.writer = fg.open_mcap(self.partial_path, allow_overwrite=True, context=ctx, writer_options=options)
         self.n_frames = 0
         self._closed = False
 

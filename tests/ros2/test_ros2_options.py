@@ -109,3 +109,20 @@ def test_the_runtime_runs_without_any_of_them(hidden, tmp_path):
             "print(sorted(m for m in ('cyclonedds', 'foxglove', 'rosbags', 'rclpy', 'mcap') if m in sys.modules))")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert (r.returncode, r.stdout) == (0, "[]\n"), r.stderr
+
+
+def test_a_taken_port_is_one_error_line_and_no_files(tmp_path):
+    import socket
+
+    pytest.importorskip("foxglove")
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        r = subprocess.run([*AGOPP_RUN, "--replay", "sample", "--foxglove", f"127.0.0.1:{port}", "--foxglove-mcap",
+                            "run.mcap", "--ros2-bag", "bag", "--jsonl", "run.jsonl", "--quiet"],
+                           capture_output=True, text=True, cwd=tmp_path, timeout=240)
+    assert r.returncode == 2
+    (line,) = r.stderr.splitlines()
+    assert line.startswith(f"error: --foxglove 127.0.0.1:{port}: cannot serve (")
+    assert list(tmp_path.iterdir()) == []
