@@ -9,8 +9,8 @@
 - Intrinsics: the `sensor_msgs/CameraInfo` topic (default: the depth topic's sibling
   `camera_info`, as a ROS camera driver names it). Stamps are matched as the bag source
   matches them, in arrival order: an image takes the info with its own header stamp when one
-  has come, else the latest info stamped at or before it once a later info shows none of its
-  own is coming; an image waits for its info (up to MAX_PENDING images; no info at all within
+  has come, else the latest info stamped at or before it (the earliest, when all are later) once
+  a later info shows none of its own is coming; an image waits for its info (up to MAX_PENDING images; no info at all within
   INFO_TIMEOUT_S is an error naming the topic).
 - Frames: id = the image's index on its topic (six digits); stamp_s = its header stamp relative
   to the first image, whose stamp is `stamp0_ns`, so outputs carry the input's stamps exactly
@@ -47,7 +47,7 @@ def info_topic_for(depth_topic: str) -> str:
 
 
 @dataclass
-class _Pending:
+class PendingImage:
     index: int
     stamp_ns: int
     msg: object
@@ -84,7 +84,7 @@ class Ros2Source:
             self.depth_sub = self.transport.subscriber(self.depth_topic, IMAGE, self.qos)
             self.info_sub = self.transport.subscriber(self.info_topic, CAMERA_INFO, self.qos)
         infos: deque[tuple[int, tuple[Intrinsics, int, int]]] = deque(maxlen=N_RECENT_INFO)
-        pending: deque[_Pending] = deque()
+        pending: deque[PendingImage] = deque()
         n_infos = 0
         last_image_t = time.monotonic()
         first_image_t = None
@@ -98,12 +98,12 @@ class Ros2Source:
             for cdr in self.depth_sub.take():
                 where = f"topic {self.depth_topic} message {self.n_images}"
                 msg = self._decode(cdr, IMAGE, where)
-                pending.append(_Pending(self.n_images, header_stamp_ns(msg), msg))
+                pending.append(PendingImage(self.n_images, header_stamp_ns(msg), msg))
                 self.n_images += 1
                 last_image_t = time.monotonic()
                 first_image_t = first_image_t or last_image_t
             while pending:
-                info = self._info_for(pending[0], infos, len(pending))
+                info = self.info_for(pending[0], infos, len(pending))
                 if info is None:
                     break
                 yield self._frame(pending.popleft(), info)
@@ -115,7 +115,7 @@ class Ros2Source:
                 return
 
     @staticmethod
-    def _info_for(p: _Pending, infos, n_pending: int):
+    def info_for(p: PendingImage, infos, n_pending: int):
         """The CameraInfo for image p, or None while it may still come (module docstring)."""
         if not infos:
             return None
@@ -124,7 +124,7 @@ class Ros2Source:
                 return info
         if infos[-1][0] > p.stamp_ns or n_pending > MAX_PENDING:
             before = [info for stamp, info in infos if stamp <= p.stamp_ns]
-            return before[-1] if before else infos[-1][1]
+            return before[-1] if before else infos[0][1]  # all came after it: the nearest
         return None
 
     def _decode(self, cdr: bytes, msgtype: str, where: str):
@@ -133,7 +133,7 @@ class Ros2Source:
         except Exception as e:  # a publisher of another type under the same name
             raise DataError(where, f"cannot decode {msgtype} ({e})") from None
 
-    def _frame(self, p: _Pending, info: tuple[Intrinsics, int, int]) -> DepthFrame:
+    def _frame(self, p: PendingImage, info: tuple[Intrinsics, int, int]) -> DepthFrame:
         where = f"topic {self.depth_topic} message {p.index}"
         depth = depth_mm_from_image(p.msg, where, self.depth_topic)
         intrinsics, w, h = info
