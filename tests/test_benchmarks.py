@@ -381,3 +381,14 @@ def test_hz_exact_check_against_saved_detections(tmp_path, tiny_config, capsys):
     assert main([*args, "--compare-detections", str(tmp_path / "other.npz")]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: ") and "frame 000003" in err
+
+
+def test_in_flight_gives_the_same_detections_as_one_after_another(tmp_path):
+    """Two Detectors, front() in a second thread for the next frame: the same boxes as detect()."""
+    from benchmarks.in_flight import main
+
+    assert main(["--frames", "6", "--blocks", "1", "--json", str(tmp_path / "f.json")]) == 0
+    out = json.loads((tmp_path / "f.json").read_text())
+    assert out["same_detections"] is True and out["frames"] == 6 and out["mirror_pass"] is True
+    assert set(out) >= {"one after another", "two in flight"} and out["two in flight"]["hz"] > 0
+    assert main(["--frames", "0"]) == 2

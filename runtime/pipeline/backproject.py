@@ -47,7 +47,8 @@ def vehicle_from_optical_matrix(mount: Mount) -> np.ndarray:
     return A_RECT_FROM_VEHICLE.T @ R_tilt(mount).T
 
 
-@njit(cache=True)
+# nogil: Detector.front may run in a thread of its own beside the network (benchmarks/in_flight.py)
+@njit(cache=True, nogil=True)
 def _backproject_kernel(depth, stride, depth_scale, fx, fy, cx, cy, M, cz, gray, has_gray, lo, hi, out):
     H, W = depth.shape
     cap = out.shape[0]

@@ -127,13 +127,25 @@ class Detector:
         return self.post.mirror_pass
 
     def detect(self, frame: DepthFrame) -> Detections:
+        return self.detect_pillars(frame, *self.front(frame))
+
+    def front(self, frame: DepthFrame) -> tuple[np.ndarray, Pillars]:
+        """The frame's first two stages: (points (N, 4), pillars), views into this Detector's buffers.
+        Their kernels release the GIL: one Detector's front may run in another thread for the next
+        frame while a second Detector (its own buffers) runs detect_pillars on this one
+        (benchmarks/in_flight.py)."""
         check_frame(frame)
         t = self.timer
         with t("backproject"):
             points = self.points_of(frame)
-        self.last_points = points
         with t("pillarize"):
             pillars = self.pillars_of(points)
+        return points, pillars
+
+    def detect_pillars(self, frame: DepthFrame, points: np.ndarray, pillars: Pillars) -> Detections:
+        """The rest of detect() after front(frame): PFN, scatter, backbone_head, decode, post-processing."""
+        t = self.timer
+        self.last_points = points
         if pillars.n_pillars == 0:
             # No valid depth inside the grid: no evidence, so no boxes (the network would
             # still score anchors on an all-zero pseudo-image).

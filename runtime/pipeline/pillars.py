@@ -58,7 +58,7 @@ class PillarBuffers:
 # A point's cell in a loop of its own, before the loop that assigns points to pillars in order: with
 # no dependence from one point to the next it vectorizes (the two float64 divisions were most of the
 # old single loop's time: 1.0 -> 0.74 ms for the sample's 79k points). Same formula, same cells.
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _cells_of_points(points, start, stop, lo, hi, size, ny, nx, out):
     for i in range(start, stop):
         x = np.float64(points[i, 0])
@@ -72,7 +72,8 @@ def _cells_of_points(points, start, stop, lo, hi, size, ny, nx, out):
             out[i - start] = -1
 
 
-@njit(cache=True)
+# nogil, as the back-projection's: Detector.front may run in a thread of its own
+@njit(cache=True, nogil=True)
 def _pillarize_kernel(points, lo, hi, size, use_zp, pillar_of_cell, cell_of_point, features, cells, n_points):
     ny, nx = pillar_of_cell.shape
     max_pillars, M, F = features.shape
