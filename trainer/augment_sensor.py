@@ -150,8 +150,11 @@ def hole_mask(points: np.ndarray, mount: Mount, centres: np.ndarray, radii: np.n
     uv = image_plane(points, mount)
     u, v = uv[:, 0], uv[:, 1]
     inside = np.zeros(len(points), bool)
-    for c, r in zip(np.asarray(centres, np.float64).reshape(-1, 2), np.asarray(radii, np.float64).reshape(-1)):
-        inside |= (u - c[0]) ** 2 + (v - c[1]) ** 2 <= r * r
+    # a centre drawn from a point behind the camera is at inf: inf - inf is nan, which compares
+    # False, so that hole removes nothing, as it should; only numpy's warning is silenced
+    with np.errstate(invalid="ignore"):
+        for c, r in zip(np.asarray(centres, np.float64).reshape(-1, 2), np.asarray(radii, np.float64).reshape(-1)):
+            inside |= (u - c[0]) ** 2 + (v - c[1]) ** 2 <= r * r
     return inside
 
 
