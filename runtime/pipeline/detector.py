@@ -40,7 +40,7 @@ from .backproject import CropRange, backproject_depth, backproject_within_capaci
 from .engines import DEFAULT_ENGINE
 from .pillar_net import (fast_pfn, is_y_symmetric, mirror_cells, pillar_vectors, pillar_vectors_and_mirrored,
                          start_numba_threads)
-from .pillars import PillarBuffers, pillarize, scatter
+from .pillars import PillarBuffers, pillarize, scatter, scatter_with_mirrored
 from .sessions import ModelSessions
 
 
@@ -170,9 +170,7 @@ class Detector:
                 pillars.features, pillars.n_points, self._pfn_affine, self._vectors, self._vectors_mirrored)
         if self.is_batched:
             with t("scatter"):
-                cells_mirrored = mirror_cells(pillars.cells, self.config.grid.shape[0], self._cells_mirrored)
-                self.pseudo_image(vectors, pillars.cells, 0)
-                self.pseudo_image(vectors_mirrored, cells_mirrored, 1)
+                scatter_with_mirrored(vectors, vectors_mirrored, pillars.cells, self.config.grid, self._pseudo_image)
             return self._candidates_of_batch(2)
         first = self._candidates(vectors, pillars.cells, self._decode)
         with t("scatter"):

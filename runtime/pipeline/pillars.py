@@ -186,18 +186,50 @@ def _scatter_kernel(vectors, cells, out):
             out[0, c, iy, ix] = vectors[p, c]
 
 
-def scatter(vectors: np.ndarray, cells: np.ndarray, grid: GridConfig, out: np.ndarray) -> np.ndarray:
-    """Pillar vectors (P, C) float32 at cells (P, 2) int32 (iy, ix) -> pseudo-image `out`
-    (1, C, ny, nx) float32, cleared first; cells without a pillar are zero. Returns `out`."""
+def _check_scatter(vectors: np.ndarray, cells: np.ndarray, grid: GridConfig, out: np.ndarray, n_images: int) -> None:
     ny, nx = grid.shape
     if vectors.dtype != np.float32 or vectors.ndim != 2:
         raise ValueError(f"vectors must be (P, C) float32, got {vectors.dtype} {vectors.shape}")
     if cells.dtype != np.int32 or cells.shape != (vectors.shape[0], 2):
         raise ValueError(f"cells must be ({vectors.shape[0]}, 2) int32, got {cells.dtype} {cells.shape}")
-    if out.dtype != np.float32 or out.shape != (1, vectors.shape[1], ny, nx) or not out.flags.c_contiguous:
-        raise ValueError(f"out must be a C-contiguous (1, {vectors.shape[1]}, {ny}, {nx}) float32 buffer, "
+    if out.dtype != np.float32 or out.shape != (n_images, vectors.shape[1], ny, nx) or not out.flags.c_contiguous:
+        raise ValueError(f"out must be a C-contiguous ({n_images}, {vectors.shape[1]}, {ny}, {nx}) float32 buffer, "
                          f"got {out.dtype} {out.shape}")
     if len(cells) and (cells[:, 0].min() < 0 or cells[:, 0].max() >= ny or cells[:, 1].min() < 0 or cells[:, 1].max() >= nx):
         raise ValueError(f"cells outside the {ny}x{nx} grid")
+
+
+def scatter(vectors: np.ndarray, cells: np.ndarray, grid: GridConfig, out: np.ndarray) -> np.ndarray:
+    """Pillar vectors (P, C) float32 at cells (P, 2) int32 (iy, ix) -> pseudo-image `out`
+    (1, C, ny, nx) float32, cleared first; cells without a pillar are zero. Returns `out`."""
+    _check_scatter(vectors, cells, grid, out, 1)
     _scatter_kernel(np.ascontiguousarray(vectors), np.ascontiguousarray(cells), out)
+    return out
+
+
+@njit(cache=True)
+def _scatter_with_mirrored_kernel(vectors, vectors_mirrored, cells, out):
+    out[:, :, :, :] = 0.0
+    P, C = vectors.shape
+    ny = out.shape[2]
+    for p in range(P):
+        iy = cells[p, 0]
+        ix = cells[p, 1]
+        for c in range(C):
+            out[0, c, iy, ix] = vectors[p, c]
+            out[1, c, ny - 1 - iy, ix] = vectors_mirrored[p, c]
+
+
+def scatter_with_mirrored(vectors: np.ndarray, vectors_mirrored: np.ndarray, cells: np.ndarray, grid: GridConfig,
+                          out: np.ndarray) -> np.ndarray:
+    """Both passes' pseudo-images on a grid symmetric in y, in one loop over the cells: out (2, C, ny, nx)
+    float32, cleared first; out[0] is scatter(vectors, cells), out[1] scatter(vectors_mirrored, the
+    cells mirrored iy -> ny - 1 - iy) (pillar_net.mirror_cells), without the mirrored cells' array
+    or a second check of the cells. Returns `out`."""
+    _check_scatter(vectors, cells, grid, out, 2)
+    if vectors_mirrored.dtype != np.float32 or vectors_mirrored.shape != vectors.shape:
+        raise ValueError(f"vectors_mirrored must be float32 {vectors.shape}, got {vectors_mirrored.dtype} "
+                         f"{vectors_mirrored.shape}")
+    _scatter_with_mirrored_kernel(np.ascontiguousarray(vectors), np.ascontiguousarray(vectors_mirrored),
+                                  np.ascontiguousarray(cells), out)
     return out

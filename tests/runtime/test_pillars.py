@@ -5,7 +5,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from agopp.runtime.pipeline.pillars import PillarBuffers, pillarize, scatter
+from agopp.runtime.pipeline.pillars import PillarBuffers, pillarize, scatter, scatter_with_mirrored
 from reference import pillars as reference
 
 
@@ -167,6 +167,25 @@ def test_scatter_matches_reference(seed, small_grid):
     got = scatter(vectors, pil.cells, small_grid, out)
     assert got is out
     np.testing.assert_array_equal(got, reference.scatter(vectors, pil.cells, small_grid))
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_scatter_with_mirrored_is_two_reference_scatters(seed, small_grid):
+    points = random_points(seed, 2000, small_grid)
+    pil = run(points, small_grid)
+    rng = np.random.default_rng(seed)
+    vectors, vectors_m = rng.normal(size=(2, pil.n_pillars, 8)).astype(np.float32)
+    ny, nx = small_grid.shape
+    out = np.full((2, 8, ny, nx), 7.0, np.float32)  # stale values must be cleared
+    assert scatter_with_mirrored(vectors, vectors_m, pil.cells, small_grid, out) is out
+    cells_m = pil.cells.copy()
+    cells_m[:, 0] = ny - 1 - cells_m[:, 0]
+    np.testing.assert_array_equal(out[:1], reference.scatter(vectors, pil.cells, small_grid))
+    np.testing.assert_array_equal(out[1:], reference.scatter(vectors_m, cells_m, small_grid))
+    with pytest.raises(ValueError, match="out must be"):
+        scatter_with_mirrored(vectors, vectors_m, pil.cells, small_grid, out[:1])
+    with pytest.raises(ValueError, match="vectors_mirrored"):
+        scatter_with_mirrored(vectors, vectors_m[:-1], pil.cells, small_grid, out)
 
 
 def test_scatter_refuses_wrong_shapes(small_grid):
