@@ -5,8 +5,9 @@
         (boxes, classes, scores, stamps, counts) to OUT.json after N_FRAMES Detection3DArray or TIMEOUT_S
     python rclpy_nodes.py talk FRAMES.json TOPIC TIMEOUT_S
         publishes each frame of FRAMES.json (depth PNG path, K, stamp) as a 16UC1 Image on TOPIC and a
-        CameraInfo on its sibling camera_info, once a subscriber has matched both, after a lead-in
-        copy of the first frame stamped a second earlier; prints "done"
+        CameraInfo on its sibling camera_info, once a subscriber has matched both, after lead-in
+        copies of the first frame (stamped 10 s and more before it) until one is answered on
+        /agopp/detections (agopp-run --ros2); prints "done"
     python rclpy_nodes.py decode FOLDER
         rclpy's deserialize_message over each FOLDER/INDEX__pkg__msg__Type.cdr; prints them as JSON
 
@@ -18,6 +19,7 @@ import sys
 import time
 
 import rclpy
+from rclpy.duration import Duration
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 
@@ -79,6 +81,7 @@ def talk(frames_path, topic, timeout_s):
     import cv2
     import numpy as np
     from sensor_msgs.msg import CameraInfo, Image
+    from vision_msgs.msg import Detection3DArray
 
     frames = json.load(open(frames_path))
     rclpy.init()
@@ -91,11 +94,8 @@ def talk(frames_path, topic, timeout_s):
     while (image_pub.get_subscription_count() == 0 or info_pub.get_subscription_count() == 0) and \
             time.monotonic() < deadline:
         rclpy.spin_once(node, timeout_sec=0.05)
-    time.sleep(0.5)  # both ends have matched each other
-    # The first large (fragmented) sample of a Fast DDS writer never reaches a cyclonedds reader here,
-    # whatever the wait: a lead-in copy of the first frame, a second before it, goes first.
-    lead_in = dict(frames[0], stamp_ns=frames[0]["stamp_ns"] - 1_000_000_000)
-    for f in [lead_in, *frames]:
+
+    def send(f):
         depth = cv2.imread(f["png"], cv2.IMREAD_UNCHANGED)
         assert depth.dtype == np.uint16
         sec, nanosec = divmod(int(f["stamp_ns"]), 1_000_000_000)
@@ -114,9 +114,22 @@ def talk(frames_path, topic, timeout_s):
         img.data = np.ascontiguousarray(depth, dtype="<u2").tobytes()
         info_pub.publish(info)
         image_pub.publish(img)
-        rclpy.spin_once(node, timeout_sec=0.15)
-    from rclpy.duration import Duration
 
+    # The first large (fragmented) samples of a Fast DDS writer do not reach a cyclonedds reader
+    # here, whatever the wait after matching (one, sometimes two): lead-in copies of the first frame,
+    # stamped 10 s and more before it, go first until agopp-run answers one on /agopp/detections.
+    answered = []
+    node.create_subscription(Detection3DArray, "/agopp/detections", answered.append, qos)
+    for k in range(100):
+        send(dict(frames[0], stamp_ns=frames[0]["stamp_ns"] - 10_000_000_000 + k * 100_000_000))
+        t_sent = time.monotonic()
+        while not answered and time.monotonic() - t_sent < 1.0:
+            rclpy.spin_once(node, timeout_sec=0.05)
+        if answered:
+            break
+    for f in frames:
+        send(f)
+        rclpy.spin_once(node, timeout_sec=0.15)
     for pub in (image_pub, info_pub):  # every sample delivered before the writers go
         pub.wait_for_all_acked(Duration(seconds=timeout_s / 4))
     print("done", flush=True)

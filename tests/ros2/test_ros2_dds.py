@@ -4,7 +4,8 @@
   lines' boxes, and the markers, vehicle report and cloud of each frame.
 - `--camera ros2`: an rclpy node publishes the sample's depth and CameraInfo; agopp-run gives the
   same detections as replaying the same frames from a depth folder, and its outputs carry the
-  input images' stamps exactly (--ros2-bag read back).
+  input images' stamps exactly (--ros2-bag read back). The node sends lead-in frames first, until
+  agopp-run answers one (docs/ros2.md: Fast DDS's first large samples do not reach cyclonedds).
 """
 
 import json
@@ -82,7 +83,7 @@ def test_ros2_source_gives_the_replays_detections_and_stamps(tmp_path, rclpy_env
     try:
         r = run_agopp(["--camera", "ros2", "--depth-topic", "/cam/depth/image_raw", "--ros2-input-qos", "reliable",
                        "--ros2-domain", domain, "--mount", MOUNT, "--ros2-idle", 4,
-                       "--jsonl", got_path, "--ros2-bag", bag, "--quiet"])
+                       "--jsonl", got_path, "--ros2", "--ros2-bag", bag, "--quiet"])
         assert r.returncode == 0, r.stderr
         assert talker.wait(timeout=30) == 0
     finally:
@@ -96,12 +97,14 @@ def test_ros2_source_gives_the_replays_detections_and_stamps(tmp_path, rclpy_env
         conns = [c for c in reader.connections if c.topic == "/agopp/detections"]
         msgs = [(t, reader.deserialize(raw, c.msgtype)) for c, t, raw in reader.messages(connections=conns)]
     stamps = [f["stamp_ns"] for f in frames]
-    lead_in = stamps[0] - 1_000_000_000  # the talker's first image, lost or not (rclpy_nodes.py)
     got_stamps = [t for t, _ in msgs]
-    assert got_stamps in (stamps, [lead_in, *stamps])
+    # the talker's lead-in images (rclpy_nodes.py) are stamped 10 s and more before the frames
+    n_lead_in = sum(1 for t in got_stamps if t < stamps[0])
+    assert 1 <= n_lead_in and got_stamps[n_lead_in:] == stamps
+    assert all(stamps[0] - 10_000_000_000 <= t < stamps[0] for t in got_stamps[:n_lead_in])
     # the outputs carry each input image's header stamp, to the nanosecond
     assert [m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec for _, m in msgs] == got_stamps
-    want, got = jsonl(want_path), jsonl(got_path)[len(got_stamps) - len(stamps):]
+    want, got = jsonl(want_path), jsonl(got_path)[n_lead_in:]
     assert len(got) == len(want) == N_FRAMES
     assert [g["detections"] for g in got] == [w["detections"] for w in want]
     assert sum(len(w["detections"]) for w in want) > 10
