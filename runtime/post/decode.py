@@ -43,11 +43,24 @@ class DecodeBuffers:
                    np.empty(k, np.int64))
 
 
+def logit_below(score_threshold: float) -> float:
+    """A logit under which an anchor's score is certainly not above score_threshold: its logit less
+    a margin far beyond float64 rounding, so decode skips the sigmoid of the anchors below it and
+    still computes the exact score, as before, for every anchor near or above the threshold."""
+    if not score_threshold > 0.0:
+        return -math.inf
+    if score_threshold >= 1.0:
+        return math.inf  # a sigmoid is never above 1
+    logit = math.log(score_threshold / (1.0 - score_threshold))
+    return logit - 1e-6 * max(1.0, abs(logit))
+
+
 @njit(cache=True)
-def _decode_kernel(cls, box, dirs, anchors, n_classes, score_threshold, max_candidates, dir_offset,
+def _decode_kernel(cls, box, dirs, anchors, n_classes, score_threshold, logit_cut, max_candidates, dir_offset,
                    cand_index, cand_label, cand_score, out_boxes, out_scores, out_labels, out_index):
     fy, fx, A, _ = anchors.shape
-    # 1. Best class and its score per anchor; keep those above the threshold.
+    # 1. Best class and its score per anchor; keep those above the threshold. Most anchors' best
+    #    logit is far below it: they skip the exp (logit_below), which was most of this loop's time.
     n = 0
     for iy in range(fy):
         for ix in range(fx):
@@ -59,6 +72,8 @@ def _decode_kernel(cls, box, dirs, anchors, n_classes, score_threshold, max_cand
                     if v > best:
                         best = v
                         best_c = c
+                if best < logit_cut:
+                    continue
                 score = 1.0 / (1.0 + math.exp(-np.float64(best)))
                 if score > score_threshold:
                     cand_index[n] = (iy * fx + ix) * A + a
@@ -135,7 +150,8 @@ def decode(head_maps: HeadMaps, anchors: np.ndarray, n_classes: int, score_thres
     if len(b.cand_index) != n_anchors or len(b.scores) != k_max:
         raise ValueError(f"decode buffers are for {len(b.cand_index)} anchors and {len(b.scores)} candidates, "
                          f"this call has {n_anchors} and {k_max}")
-    k = _decode_kernel(cls, box, dirs, np.ascontiguousarray(anchors), int(n_classes), float(score_threshold), k_max,
+    k = _decode_kernel(cls, box, dirs, np.ascontiguousarray(anchors), int(n_classes), float(score_threshold),
+                       logit_below(float(score_threshold)), k_max,
                        DIR_OFFSET_RAD, b.cand_index, b.cand_label, b.cand_score, b.boxes, b.scores, b.labels,
                        b.anchor_index)
     return Candidates(b.boxes[:k], b.scores[:k], b.labels[:k], b.anchor_index[:k])

@@ -8,7 +8,7 @@ import pytest
 
 from agopp.runtime.arrays import HeadMaps
 from agopp.runtime.geometry.anchors import anchor_grid, encode_boxes
-from agopp.runtime.post.decode import DecodeBuffers, decode
+from agopp.runtime.post.decode import DecodeBuffers, decode, logit_below
 from agopp.runtime.post.postprocess import detections_from_head_maps
 from reference import decode as reference
 
@@ -87,6 +87,26 @@ def test_threshold_is_strict_and_nothing_above_gives_empty(tiny_config):
     maps.cls[0, 0, 0, 0] = 0.0  # score exactly 0.5
     assert len(decode(maps, anchors, 2, 0.5, 100).scores) == 0
     assert len(decode(maps, anchors, 2, 0.4999, 100).scores) == 1
+
+
+@pytest.mark.parametrize("threshold", [0.3, 0.5, 0.05, 0.999])
+def test_logits_around_the_threshold_match_reference(threshold, tiny_config):
+    """decode skips the sigmoid of logits under logit_below(threshold); float32 logits on both sides
+    of the threshold's logit, well inside and outside the skip's margin, must still be kept or dropped
+    exactly as the reference's scores say."""
+    maps = blank_maps(tiny_config)
+    logit = math.log(threshold / (1 - threshold))
+    span = 2e-5 * max(1.0, abs(logit))  # the skip's margin is 1e-6 of that scale: 20 margins each side
+    values = np.unique(np.linspace(logit - span, logit + span, 401).astype(np.float32))
+    flat = maps.cls.reshape(-1)
+    flat[:len(values)] = values
+    anchors = anchor_grid(tiny_config)
+    got = decode(maps, anchors, 2, threshold, 100000)
+    boxes, scores, labels, index = reference.decode(maps.cls, maps.box, maps.dir, anchors, threshold, 100000)
+    assert 0 < len(index) < len(values)
+    np.testing.assert_array_equal(got.anchor_index, index)
+    np.testing.assert_array_equal(got.scores, scores.astype(np.float32))
+    assert logit_below(0.0) == -math.inf and logit_below(1.0) == math.inf and logit_below(0.5) < 0.0
 
 
 def test_postprocess_suppresses_per_class_only(tiny_config):
