@@ -2,7 +2,8 @@
 
     python rclpy_nodes.py listen OUT.json N_FRAMES TIMEOUT_S NAMESPACE
         subscribes to NAMESPACE/{detections,markers,vehicle,points}; prints "ready"; writes what it got
-        (boxes, classes, scores, stamps, counts) to OUT.json after N_FRAMES Detection3DArray or TIMEOUT_S
+        (boxes, classes, scores, stamps, counts) to OUT.json once each topic has N_FRAMES messages
+        (or N_FRAMES - 1 and 2 s more), or at TIMEOUT_S
     python rclpy_nodes.py talk FRAMES.json TOPIC TIMEOUT_S
         publishes each frame of FRAMES.json (depth PNG path, K, stamp) as a 16UC1 Image on TOPIC and a
         CameraInfo on its sibling camera_info, once a subscriber has matched both, after lead-in
@@ -69,7 +70,11 @@ def listen(out_path, n_frames, timeout_s, namespace):
                                                              "point_step": m.point_step}), qos)
     print("ready", flush=True)
     deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline and min(len(v) for v in got.values()) < n_frames:
+    # every topic's n_frames (the cloud's first may be lost: docs/ros2.md), then a moment for the rest
+    while time.monotonic() < deadline and min(len(v) for v in got.values()) < n_frames - 1:
+        rclpy.spin_once(node, timeout_sec=0.05)
+    settle = time.monotonic() + 2.0
+    while time.monotonic() < min(deadline, settle) and min(len(v) for v in got.values()) < n_frames:
         rclpy.spin_once(node, timeout_sec=0.05)
     with open(out_path, "w") as f:
         json.dump(got, f)
