@@ -27,6 +27,7 @@ cyclonedds is an optional extra (`pip install 'agopp[ros2]'`), imported only in 
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 from ..errors import AgoppError
@@ -211,10 +212,12 @@ class DdsTransport:
             for c in conditions:
                 waitset.detach(c)
 
-    def close(self, ack_timeout_s: float = 1.0) -> None:
-        """A reliable writer's last messages reach its readers first (up to ack_timeout_s each)."""
+    def close(self, ack_timeout_s: float = 5.0) -> None:
+        """A reliable writer's last messages reach its readers first (up to ack_timeout_s in all: a
+        loaded machine repairs a lost fragment of a cloud in seconds, not milliseconds)."""
+        deadline = time.monotonic() + ack_timeout_s
         for p in self.publishers:
-            p.wait_for_acks(ack_timeout_s, self.dds.util.duration)
+            p.wait_for_acks(max(0.0, deadline - time.monotonic()), self.dds.util.duration)
         # cyclonedds deletes an entity's children with it: the participant takes every reader and writer
         self.publishers.clear()
         self.entities.clear()
