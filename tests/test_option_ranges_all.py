@@ -65,7 +65,7 @@ def test_train_help_states_the_train_configs_defaults():
     checked against TrainConfig here."""
     pytest.importorskip("torch")
     from agopp.trainer.options import train_parser
-    from agopp.trainer.train import TrainConfig
+    from agopp.trainer.train_config import TrainConfig
 
     helps = {a.dest: a.help for a in train_parser()._actions}
     cfg = TrainConfig()

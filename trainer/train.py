@@ -29,7 +29,6 @@ import math
 import os
 import sys
 import time
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -42,82 +41,23 @@ from torch.utils.data import DataLoader, DistributedSampler
 from agopp.runtime.config import (
     ModelConfig,
     apply_train_sets,
-    from_plain,
     load_config,
     require_same_config,
-    to_plain,
     with_overrides,
 )
 from agopp.runtime.errors import AgoppError, ConfigMismatch, DataError
 from agopp.runtime.formats.kitti import read_imageset
 
-from .augment import AugmentConfig
-from .augment_sensor import SensorAugmentConfig
-from .checkpoint import checkpoint_dict, read_checkpoint, read_model_checkpoint, save_checkpoint, write_log
+from .checkpoint import checkpoint_dict, read_checkpoint, save_checkpoint, write_log
 from .data import FrameDataset, build_gt_database, collate
 from .eval.score import score_frames
 from .losses import detection_losses
 from .detectors import build_model
-from .options import SCHEDULES, check_train_options, train_parser
+from .options import check_train_options, train_parser
 from .plots import plot_losses
-from .eval.predict import EVAL_SCORE_THRESHOLD, load_gt_frames, predict_dataset
-from .targets import ASSIGNERS
-from .widen_head import head_anchors_differ, widen_head
-
-# Fields a resumed run may change: they do not alter what is computed.
-RESUMABLE_CHANGES = ("workers", "eval_every")
-
-
-@dataclass(frozen=True)
-class TrainConfig:
-    epochs: int = 80
-    batch_size: int = 4
-    lr: float = 3e-4
-    weight_decay: float = 0.01
-    schedule: str = "onecycle"
-    workers: int = 2
-    eval_every: int = 5
-    max_frames: int | None = None
-    use_velodyne: bool = False
-    assigner: str = "nearest"
-    seed: int = 0
-    grad_clip_norm: float = 10.0
-    eval_score_threshold: float = EVAL_SCORE_THRESHOLD
-    cache_frames: bool = False
-    train_split: str = "train"
-    val_split: str = "val"
-    # a new run gets the sensor augmentation; a saved config without the key keeps it off
-    augment: AugmentConfig | None = field(default_factory=lambda: AugmentConfig(sensor=SensorAugmentConfig()))
-    # ImageSets/<split>.txt whose frames get the sensor augmentation; the rest of the training
-    # split only the geometric one. None: every frame. A mixed dataset's clean simulator frames
-    # can keep their own sensor while its wide frames are jittered further.
-    sensor_augment_split: str | None = None
-
-    ADDED_AFTER_FORMAT_1: typing.ClassVar[tuple[str, ...]] = ("sensor_augment_split",)
-
-    def validate(self) -> "TrainConfig":
-        if self.schedule not in SCHEDULES:
-            raise AgoppError(f"schedule must be one of {SCHEDULES}, got {self.schedule!r}")
-        if self.assigner not in ASSIGNERS:
-            raise AgoppError(f"assigner must be one of {ASSIGNERS}, got {self.assigner!r}")
-        for name in ("epochs", "batch_size", "eval_every"):
-            if getattr(self, name) < 1:
-                raise AgoppError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
-        if self.workers < 0:
-            raise AgoppError(f"--workers must be >= 0, got {self.workers}")
-        if self.max_frames is not None and self.max_frames < 1:
-            raise AgoppError(f"--max-frames must be >= 1, got {self.max_frames}")
-        if not self.lr > 0:
-            raise AgoppError(f"--lr must be > 0, got {self.lr}")
-        return self
-
-    def to_dict(self) -> dict:
-        return to_plain(self)
-
-    @classmethod
-    def from_dict(cls, d: dict, source: str = "train config") -> "TrainConfig":
-        return from_plain(cls, d, source).validate()
-
+from .eval.predict import load_gt_frames, predict_dataset
+from .train_config import RESUMABLE_CHANGES, TrainConfig
+from .init_weights import InitWeights, read_init_weights
 
 @dataclass
 class RunState:
@@ -129,81 +69,6 @@ class RunState:
 
 
 StepCallback = Callable[[int, int, dict], None]  # (epoch, step, loss floats)
-
-
-@dataclass(frozen=True)
-class InitWeights:
-    """The weights a warm-started run begins from: a state_dict and where it came from."""
-
-    state_dict: dict  # with `skipped`, only the tensors that fit the run's model
-    path: str
-    epochs: int  # epochs the source run had completed
-    # --init-partial: "name (source shape -> model shape)" of each tensor left initialised
-    skipped: tuple[str, ...] | None = None
-    # --init-partial into other anchors: the head tensors built by widen_head from the source's
-    widened: tuple[str, ...] = ()
-
-    def provenance(self) -> dict:
-        d = {"path": self.path, "epochs": self.epochs}
-        if self.skipped is not None:
-            d["skipped"] = list(self.skipped)
-        if self.widened:
-            d["widened"] = list(self.widened)
-        return d
-
-
-# --init-partial refuses a source that fills less than this share of the model's weights
-# (elements): below it the run is a fresh one with a few borrowed layers, not a fine-tune.
-MIN_PARTIAL_SHARE = 0.5
-
-
-def partial_weights(source: dict, target: dict, path: str) -> tuple[dict, tuple[str, ...], float]:
-    """(the source's tensors whose name and shape fit target, what was skipped, the share of
-    target's elements filled). Refuses (AgoppError) below MIN_PARTIAL_SHARE."""
-    fit = {k: v for k, v in source.items() if k in target and tuple(v.shape) == tuple(target[k].shape)}
-    skipped = tuple(f"{k} ({'absent' if k not in source else tuple(source[k].shape)} -> {tuple(v.shape)})"
-                    for k, v in target.items() if k not in fit)
-    total = sum(v.numel() for v in target.values())
-    share = sum(target[k].numel() for k in fit) / max(total, 1)
-    if share < MIN_PARTIAL_SHARE:
-        raise AgoppError(f"{path}: --init-partial: only {100 * share:.1f} % of the model's weights fit "
-                         f"(at least {100 * MIN_PARTIAL_SHARE:.0f} % needed); train from scratch instead")
-    return fit, skipped, share
-
-
-def read_init_weights(path: Path, cfg_from_args: Callable[[ModelConfig], ModelConfig],
-                      partial: bool = False) -> tuple[ModelConfig, InitWeights]:
-    """(the run's model config, the weights) from a checkpoint to start from. The run takes the
-    checkpoint's model config with the command line's changes (--config, --set, --variant),
-    which may change anything but the shapes of the weights (a fine-tune may, say, switch off
-    the intensity input; it may not widen a layer). With `partial` the shapes may change too:
-    the tensors that fit are loaded, the others start as a fresh model's (see partial_weights),
-    but for the head's output convs when only the anchors changed, which are widened from the
-    source's (widen_head.py) so the run starts from the source's detections."""
-    ckpt, saved_cfg = read_model_checkpoint(path)
-    cfg = cfg_from_args(saved_cfg)
-    target = build_model(cfg).state_dict()
-    if partial:
-        source = dict(ckpt["model"])
-        widened: tuple[str, ...] = ()
-        if head_anchors_differ(saved_cfg, cfg) and tuple(saved_cfg.classes) == tuple(cfg.classes):
-            # new anchor sizes: the head starts as the source's, copied per size (widen_head.py)
-            head = widen_head(ckpt["model"], saved_cfg, cfg)
-            source.update(head)
-            widened = tuple(head)
-        fit, skipped, _ = partial_weights(source, target, str(path))
-        return cfg, InitWeights(fit, str(path), int(ckpt.get("epoch", 0)), skipped, widened)
-    want = {k: tuple(v.shape) for k, v in target.items()}
-    have = {k: tuple(v.shape) for k, v in ckpt["model"].items()}
-    if want != have:
-        try:
-            require_same_config(saved_cfg, cfg, str(path), "the command line")
-        except ConfigMismatch as e:
-            raise ConfigMismatch(f"{e}: its weights do not fit this run's model "
-                                 "(--init-partial loads the tensors that do)") from None
-        key = sorted(set(want) ^ set(have) or {k for k in want if want[k] != have[k]})[0]
-        raise AgoppError(f"{path}: its weights do not fit its own config's model ({key})")
-    return cfg, InitWeights(ckpt["model"], str(path), int(ckpt.get("epoch", 0)))
 
 
 # ---------------------------------------------------------------- distributed

@@ -195,7 +195,7 @@ def test_augment_frame_without_sensor_draws_as_before_and_with_it_needs_the_moun
 
 def test_old_train_configs_load_with_the_sensor_augmentation_off():
     pytest.importorskip("torch")
-    from agopp.trainer.train import TrainConfig
+    from agopp.trainer.train_config import TrainConfig
 
     new = TrainConfig()
     assert new.augment.sensor == SensorAugmentConfig()

@@ -11,7 +11,8 @@ torch = pytest.importorskip("torch")
 from agopp.runtime.config import ModelConfig, with_overrides  # noqa: E402
 from agopp.trainer.eval.predict import load_gt_frames, predict_split  # noqa: E402
 from agopp.trainer.eval.score import score_frames  # noqa: E402
-from agopp.trainer.train import TrainConfig, main, read_checkpoint, run_training  # noqa: E402
+from agopp.trainer.train import main, read_checkpoint, run_training  # noqa: E402
+from agopp.trainer.train_config import TrainConfig  # noqa: E402
 from synthetic_scenes import write_dataset  # noqa: E402
 
 # test_train.py's tiny model (a 56 x 56 grid, narrow layers) with narrow voxel encoders

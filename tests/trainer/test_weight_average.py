@@ -10,7 +10,7 @@ torch = pytest.importorskip("torch")
 from agopp.runtime.config import with_overrides  # noqa: E402
 from agopp.trainer.checkpoint import save_checkpoint  # noqa: E402
 from agopp.trainer.checkpoint import load_model  # noqa: E402
-from agopp.trainer.train import read_init_weights  # noqa: E402
+from agopp.trainer.init_weights import read_init_weights  # noqa: E402
 from agopp.trainer.weight_average import average_state_dicts, main  # noqa: E402
 from tiny_models import spread_model  # noqa: E402
 
