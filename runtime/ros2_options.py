@@ -3,7 +3,7 @@ turned into the ROS 2 source and the sinks (runtime/cli.py calls the four functi
 
     --camera ros2 --depth-topic T [--info-topic T] [--ros2-input-qos sensor|reliable] [--ros2-idle S]
     --ros2 [--ros2-wait S]   --ros2-bag DIR [--ros2-bag-points]
-    [--ros2-namespace /agopp] [--ros2-frame-id base_link] [--ros2-domain N] [--ros2-distro jazzy]
+    [--ros2-namespace /agopp] [--ros2-frame-id base_link] [--ros2-domain N]
     [--ros2-qos reliable|sensor]
     --foxglove [HOST:]PORT   --foxglove-mcap FILE
 
@@ -48,8 +48,6 @@ def add_ros2_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--ros2-frame-id", default=None, metavar="ID", help="header frame_id of the outputs, the vehicle frame "
                                                          "(default base_link)")
     g.add_argument("--ros2-domain", type=int, default=None, metavar="N", help="ROS domain id (default $ROS_DOMAIN_ID, else 0)")
-    g.add_argument("--ros2-distro", choices=("humble", "jazzy", "kilted"), default=None,
-                   help="the robot's ROS 2 distribution, whose message definitions to use (default jazzy)")
     g.add_argument("--ros2-qos", choices=("reliable", "sensor"), default=None,
                    help="--ros2: QoS of the publishers (default reliable)")
     g.add_argument("--foxglove", metavar="[HOST:]PORT", help="serve the live view to the Foxglove app "
@@ -87,7 +85,6 @@ def check_ros2_options(args: argparse.Namespace) -> None:
             ("--ros2-qos", args.ros2_qos, args.ros2, "--ros2"),
             ("--ros2-bag-points", args.ros2_bag_points, args.ros2_bag, "--ros2-bag"),
             ("--ros2-namespace", args.ros2_namespace, has_ros2_out, "--ros2 or --ros2-bag"),
-            ("--ros2-distro", args.ros2_distro, has_ros2_out or is_ros2_camera, "--ros2, --ros2-bag or --camera ros2"),
             ("--ros2-domain", args.ros2_domain, uses_dds(args), "--ros2 or --camera ros2")):
         if value not in (None, False) and not needs:
             raise AgoppError(f"{flag} applies to {what} only")
@@ -133,10 +130,10 @@ class Ros2Session:
     (made only when a DDS topic is used) and the frame stamps. Closed once, by whoever is last."""
 
     def __init__(self, args: argparse.Namespace):
-        from .ros2.messages import DEFAULT_DISTRO, FrameStamps, MessageStore
+        from .ros2.messages import FrameStamps, MessageStore
 
         self.args = args
-        self.store = MessageStore(args.ros2_distro or DEFAULT_DISTRO)
+        self.store = MessageStore()
         self.stamps = FrameStamps()
         self._transport = None
 

@@ -1,6 +1,6 @@
 """agopp's outputs as ROS 2 messages, on the rosbags type store and its CDR (no ROS install).
 
-    store = MessageStore("jazzy")                                  # vision_msgs registered
+    store = MessageStore()                                         # vision_msgs registered
     msg = store.detection_array(detections, stamp_ns, "base_link", class_names)
     data = store.serialize(msg)                                    # CDR bytes, as rmw sends them
 
@@ -19,8 +19,8 @@ vehicle frame's name, `base_link` by default; boxes and points in the vehicle fr
 - `std_msgs/msg/String` (VEHICLE): a JSON object `{"frame", "stamp_ns", "rows", "potholes"}`,
   with the "rows" and "potholes" of the agopp-run JSON line (docs/runtime.md, docs/ros2.md).
 
-The type store is the one of the robot's ROS 2 distribution (`jazzy` by default): Humble's
-visualization_msgs/Marker lacks the texture and mesh fields Iron added, so its CDR differs.
+The type store is rosbags' Jazzy one: for every type here its definitions (and so the bytes and
+RIHS01 hashes) are those of Humble and Kilted too, in rosbags 0.11.
 rosbags is imported only in this module and in the bag source.
 """
 
@@ -43,8 +43,6 @@ POINT_CLOUD = "sensor_msgs/msg/PointCloud2"
 VEHICLE = "std_msgs/msg/String"
 IMAGE = "sensor_msgs/msg/Image"
 CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
-DISTROS = ("humble", "jazzy", "kilted")
-DEFAULT_DISTRO = "jazzy"
 VISION_MSGS_DIR = Path(__file__).parent / "vision_msgs"
 VISION_MSGS = ("ObjectHypothesis", "ObjectHypothesisWithPose", "BoundingBox3D", "Detection3D", "Detection3DArray")
 
@@ -96,14 +94,11 @@ class FrameStamps:
 
 
 class MessageStore:
-    """The rosbags type store of one ROS 2 distribution, with vision_msgs, and the builders."""
+    """The rosbags type store (Jazzy's), with vision_msgs, and the builders."""
 
-    def __init__(self, distro: str = DEFAULT_DISTRO):
-        if distro not in DISTROS:
-            raise AgoppError(f"--ros2-distro {distro!r}: expected one of {', '.join(DISTROS)}")
+    def __init__(self):
         Stores, get_types_from_msg, get_typestore = import_rosbags_typesys()
-        self.distro = distro
-        self.store = get_typestore(getattr(Stores, f"ROS2_{distro.upper()}"))
+        self.store = get_typestore(Stores.ROS2_JAZZY)
         types = {}
         for name in VISION_MSGS:
             text = (VISION_MSGS_DIR / f"{name}.msg").read_text()
@@ -169,10 +164,9 @@ class MessageStore:
                   "pose": self.pose(0, 0, 0), "scale": self.vector3(1, 1, 1), "color": self.colour(FALLBACK_RGBA),
                   "lifetime": t["builtin_interfaces/msg/Duration"](sec=0, nanosec=0), "frame_locked": False,
                   "points": [], "colors": [], "text": "", "mesh_resource": "", "mesh_use_embedded_materials": False}
-        if self.distro != "humble":  # Iron added textures and embedded meshes
-            values.update(texture_resource="", uv_coordinates=[],
-                          texture=t["sensor_msgs/msg/CompressedImage"](header=header, format="", data=np.zeros(0, np.uint8)),
-                          mesh_file=t["visualization_msgs/msg/MeshFile"](filename="", data=np.zeros(0, np.uint8)))
+        values.update(texture_resource="", uv_coordinates=[],
+                      texture=t["sensor_msgs/msg/CompressedImage"](header=header, format="", data=np.zeros(0, np.uint8)),
+                      mesh_file=t["visualization_msgs/msg/MeshFile"](filename="", data=np.zeros(0, np.uint8)))
         values.update(fields)
         return t["visualization_msgs/msg/Marker"](**values)
 

@@ -112,3 +112,17 @@ def test_info_topic_for():
     from agopp.runtime.sources.ros2 import info_topic_for
 
     assert info_topic_for("/camera/depth/image_rect_raw") == "/camera/depth/camera_info"
+
+
+
+def test_the_types_are_the_same_in_humble_jazzy_and_kilted():
+    """MessageStore uses rosbags' Jazzy store; its definitions of every type agopp sends or reads
+    are Humble's and Kilted's too (the same RIHS01 hash), so one store serves all three."""
+    from rosbags.typesys import Stores, get_typestore
+
+    from agopp.runtime.ros2.messages import CAMERA_INFO, IMAGE, MARKERS, POINT_CLOUD, VEHICLE, MessageStore
+
+    store = MessageStore()
+    for msgtype in (MARKERS, POINT_CLOUD, VEHICLE, IMAGE, CAMERA_INFO, "geometry_msgs/msg/PoseWithCovariance"):
+        hashes = {get_typestore(s).hash_rihs01(msgtype) for s in (Stores.ROS2_HUMBLE, Stores.ROS2_KILTED)}
+        assert hashes == {store.type_hash(msgtype)}, msgtype
