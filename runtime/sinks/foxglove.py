@@ -23,7 +23,6 @@ foxglove-sdk is an optional extra (`pip install 'agopp[foxglove]'`), imported on
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 
