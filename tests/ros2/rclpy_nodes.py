@@ -4,7 +4,7 @@
         subscribes to NAMESPACE/{detections,markers,vehicle,points}; prints "ready"; writes what it got
         (boxes, classes, scores, stamps, counts) to OUT.json once each topic has N_FRAMES messages
         (or N_FRAMES - 1 and 2 s more), or at TIMEOUT_S
-    python rclpy_nodes.py talk FRAMES.json TOPIC TIMEOUT_S
+    python rclpy_nodes.py talk FRAMES.json TOPIC TIMEOUT_S reliable|sensor
         publishes each frame of FRAMES.json (depth PNG path, K, stamp) as a 16UC1 Image on TOPIC and a
         CameraInfo on its sibling camera_info, once a subscriber has matched both, after lead-in
         copies of the first frame (stamped 10 s and more before it) until one is answered on
@@ -21,7 +21,7 @@ import time
 
 import rclpy
 from rclpy.duration import Duration
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 
 
 def to_plain(msg):
@@ -82,7 +82,7 @@ def listen(out_path, n_frames, timeout_s, namespace):
     rclpy.shutdown()
 
 
-def talk(frames_path, topic, timeout_s):
+def talk(frames_path, topic, timeout_s, qos_name):
     import cv2
     import numpy as np
     from sensor_msgs.msg import CameraInfo, Image
@@ -91,7 +91,8 @@ def talk(frames_path, topic, timeout_s):
     frames = json.load(open(frames_path))
     rclpy.init()
     node = rclpy.create_node("agopp_test_camera")
-    qos = QoSProfile(depth=20, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+    reliable = QoSProfile(depth=20, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+    qos = reliable if qos_name == "reliable" else qos_profile_sensor_data
     image_pub = node.create_publisher(Image, topic, qos)
     info_pub = node.create_publisher(CameraInfo, topic.rsplit("/", 1)[0] + "/camera_info", qos)
     print("ready", flush=True)
@@ -124,7 +125,7 @@ def talk(frames_path, topic, timeout_s):
     # here, whatever the wait after matching (one, sometimes two): lead-in copies of the first frame,
     # stamped 10 s and more before it, go first until agopp-run answers one on /agopp/detections.
     answered = []
-    node.create_subscription(Detection3DArray, "/agopp/detections", answered.append, qos)
+    node.create_subscription(Detection3DArray, "/agopp/detections", answered.append, reliable)
     for k in range(100):
         send(dict(frames[0], stamp_ns=frames[0]["stamp_ns"] - 10_000_000_000 + k * 100_000_000))
         t_sent = time.monotonic()
@@ -135,8 +136,12 @@ def talk(frames_path, topic, timeout_s):
     for f in frames:
         send(f)
         rclpy.spin_once(node, timeout_sec=0.15)
-    for pub in (image_pub, info_pub):  # every sample delivered before the writers go
-        pub.wait_for_all_acked(Duration(seconds=timeout_s / 4))
+    if qos_name == "reliable":
+        for pub in (image_pub, info_pub):  # every sample delivered before the writers go
+            pub.wait_for_all_acked(Duration(seconds=timeout_s / 4))
+    else:
+        for _ in range(20):
+            rclpy.spin_once(node, timeout_sec=0.05)
     print("done", flush=True)
     node.destroy_node()
     rclpy.shutdown()
@@ -168,6 +173,6 @@ if __name__ == "__main__":
     if cmd == "listen":
         listen(sys.argv[2], int(sys.argv[3]), float(sys.argv[4]), sys.argv[5])
     elif cmd == "talk":
-        talk(sys.argv[2], sys.argv[3], float(sys.argv[4]))
+        talk(sys.argv[2], sys.argv[3], float(sys.argv[4]), sys.argv[5])
     elif cmd == "decode":
         decode(sys.argv[2])

@@ -76,16 +76,19 @@ def test_rclpy_receives_a_detection_array_per_frame(tmp_path, rclpy_env):
     assert all(p["point_step"] == 16 and p["width"] > 1000 for p in got["points"])
 
 
-def test_ros2_source_gives_the_replays_detections_and_stamps(tmp_path, rclpy_env, sample_depth_folder):
+@pytest.mark.parametrize("qos", ["reliable", "sensor"])
+def test_ros2_source_gives_the_replays_detections_and_stamps(qos, tmp_path, rclpy_env, sample_depth_folder):
+    """reliable: every frame; sensor (best effort both sides, agopp-run's default): the frames that
+    came, each with its replay's detections."""
     folder, frames_json, frames = sample_depth_folder
     want_path, got_path, bag = tmp_path / "replay.jsonl", tmp_path / "ros2.jsonl", tmp_path / "bag"
     r = run_agopp(["--replay", folder, "--mount", MOUNT, "--jsonl", want_path, "--quiet"])
     assert r.returncode == 0, r.stderr
     domain = new_domain_id()
-    talker = start_node(["talk", frames_json, "/cam/depth/image_raw", 120], rclpy_env(domain))
+    talker = start_node(["talk", frames_json, "/cam/depth/image_raw", 120, qos], rclpy_env(domain))
     try:
-        r = run_agopp(["--camera", "ros2", "--depth-topic", "/cam/depth/image_raw", "--ros2-input-qos", "reliable",
-                       "--ros2-domain", domain, "--mount", MOUNT, "--ros2-idle", 4,
+        r = run_agopp(["--camera", "ros2", "--depth-topic", "/cam/depth/image_raw",
+                       *(["--ros2-input-qos", "reliable"] if qos == "reliable" else []), "--ros2-domain", domain, "--mount", MOUNT, "--ros2-idle", 4,
                        "--jsonl", got_path, "--ros2", "--ros2-bag", bag, "--quiet"])
         assert r.returncode == 0, r.stderr
         assert talker.wait(timeout=30) == 0
@@ -103,13 +106,16 @@ def test_ros2_source_gives_the_replays_detections_and_stamps(tmp_path, rclpy_env
     got_stamps = [t for t, _ in msgs]
     # the talker's lead-in images (rclpy_nodes.py) are stamped 10 s and more before the frames
     n_lead_in = sum(1 for t in got_stamps if t < stamps[0])
-    assert 1 <= n_lead_in and got_stamps[n_lead_in:] == stamps
+    assert n_lead_in >= 1
     assert all(stamps[0] - 10_000_000_000 <= t < stamps[0] for t in got_stamps[:n_lead_in])
+    came = [stamps.index(t) for t in got_stamps[n_lead_in:]]  # the frames that came, by their stamps
+    assert came == sorted(set(came))
+    assert len(came) == N_FRAMES if qos == "reliable" else len(came) >= N_FRAMES // 2
     # the outputs carry each input image's header stamp, to the nanosecond
     assert [m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec for _, m in msgs] == got_stamps
     want, got = jsonl(want_path), jsonl(got_path)[n_lead_in:]
-    assert len(got) == len(want) == N_FRAMES
-    assert [g["detections"] for g in got] == [w["detections"] for w in want]
-    assert sum(len(w["detections"]) for w in want) > 10
+    assert len(want) == N_FRAMES and len(got) == len(came)
+    assert [g["detections"] for g in got] == [want[i]["detections"] for i in came]
+    assert sum(len(want[i]["detections"]) for i in came) > 5
     t0 = got_stamps[0]
-    assert [g["t"] for g in got] == [round((s - t0) * 1e-9, 6) for s in stamps]
+    assert [g["t"] for g in got] == [round((stamps[i] - t0) * 1e-9, 6) for i in came]
