@@ -392,3 +392,18 @@ def test_in_flight_gives_the_same_detections_as_one_after_another(tmp_path):
     assert out["same_detections"] is True and out["frames"] == 6 and out["mirror_pass"] is True
     assert set(out) >= {"one after another", "two in flight"} and out["two in flight"]["hz"] > 0
     assert main(["--frames", "0"]) == 2
+
+
+def test_against_commit_of_this_runtime_gives_the_same_detections(tmp_path):
+    """This checkout's runtime copied as the 'other commit': the same boxes bit for bit, in every setup."""
+    from benchmarks.against_commit import main
+
+    tree = tmp_path / "tree"
+    (tree / "runtime").mkdir(parents=True)
+    archive = subprocess.run(["git", "archive", "HEAD", "runtime"], cwd=ROOT, capture_output=True, check=True).stdout
+    subprocess.run(["tar", "-x", "-C", str(tree)], input=archive, check=True)
+    assert main(["--tree", str(tree), "--frames", "8", "--warmup", "1", "--json", str(tmp_path / "c.json")]) == 0
+    out = json.loads((tmp_path / "c.json").read_text())
+    assert set(out["setups"]) == {"int8 mirror pass", "int8 one pass", "fp32 mirror pass", "fp32 one pass"}
+    assert all(s["same_detections"] and s["median_frame_ratio"] > 0 for s in out["setups"].values())
+    assert main(["--tree", str(tmp_path / "nowhere")]) == 2
