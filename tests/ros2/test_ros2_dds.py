@@ -76,19 +76,27 @@ def test_rclpy_receives_a_detection_array_per_frame(tmp_path, rclpy_env):
     assert all(p["point_step"] == 16 and p["width"] > 1000 for p in got["points"])
 
 
+@pytest.fixture(scope="module")
+def replayed(sample_depth_folder, tmp_path_factory):
+    """The JSON lines of the depth folder replayed: what the ROS 2 source must match."""
+    path = tmp_path_factory.mktemp("replayed") / "replay.jsonl"
+    r = run_agopp(["--replay", sample_depth_folder[0], "--mount", MOUNT, "--jsonl", path, "--quiet"])
+    assert r.returncode == 0, r.stderr
+    return jsonl(path)
+
+
 @pytest.mark.parametrize("qos", ["reliable", "sensor"])
-def test_ros2_source_gives_the_replays_detections_and_stamps(qos, tmp_path, rclpy_env, sample_depth_folder):
+def test_ros2_source_gives_the_replays_detections_and_stamps(qos, tmp_path, rclpy_env, sample_depth_folder,
+                                                             replayed):
     """reliable: every frame; sensor (best effort both sides, agopp-run's default): the frames that
     came, each with its replay's detections."""
     folder, frames_json, frames = sample_depth_folder
-    want_path, got_path, bag = tmp_path / "replay.jsonl", tmp_path / "ros2.jsonl", tmp_path / "bag"
-    r = run_agopp(["--replay", folder, "--mount", MOUNT, "--jsonl", want_path, "--quiet"])
-    assert r.returncode == 0, r.stderr
+    got_path, bag = tmp_path / "ros2.jsonl", tmp_path / "bag"
     domain = new_domain_id()
     talker = start_node(["talk", frames_json, "/cam/depth/image_raw", 120, qos], rclpy_env(domain))
     try:
         r = run_agopp(["--camera", "ros2", "--depth-topic", "/cam/depth/image_raw",
-                       *(["--ros2-input-qos", "reliable"] if qos == "reliable" else []), "--ros2-domain", domain, "--mount", MOUNT, "--ros2-idle", 4,
+                       *(["--ros2-input-qos", "reliable"] if qos == "reliable" else []), "--ros2-domain", domain, "--mount", MOUNT, "--ros2-idle", 2,
                        "--jsonl", got_path, "--ros2", "--ros2-bag", bag, "--quiet"])
         assert r.returncode == 0, r.stderr
         assert talker.wait(timeout=30) == 0
@@ -113,7 +121,7 @@ def test_ros2_source_gives_the_replays_detections_and_stamps(qos, tmp_path, rclp
     assert len(came) == N_FRAMES if qos == "reliable" else len(came) >= N_FRAMES // 2
     # the outputs carry each input image's header stamp, to the nanosecond
     assert [m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec for _, m in msgs] == got_stamps
-    want, got = jsonl(want_path), jsonl(got_path)[n_lead_in:]
+    want, got = replayed, jsonl(got_path)[n_lead_in:]
     assert len(want) == N_FRAMES and len(got) == len(came)
     assert [g["detections"] for g in got] == [want[i]["detections"] for i in came]
     assert sum(len(want[i]["detections"]) for i in came) > 5
