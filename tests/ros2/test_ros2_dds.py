@@ -69,10 +69,14 @@ def test_rclpy_receives_a_detection_array_per_frame(tmp_path, rclpy_env):
         assert markers[0][2] == 3
         assert sum(1 for ns, kind, _ in markers if ns == "boxes" and kind == 1) == len(want)
         assert sum(1 for ns, kind, _ in markers if ns == "labels" and kind == 9) == len(want)
-        assert sum(1 for ns, _, _ in markers if ns == "potholes") == len(line["potholes"])
+        assert sum(1 for ns, kind, _ in markers if ns == "potholes" and kind == 4) == len(line["potholes"])
+        assert sum(1 for ns, kind, _ in markers if ns == "pothole_labels" and kind == 9) == len(line["potholes"])
+        n_rows = sum(1 for ns, kind, _ in markers if ns == "rows" and kind == 4)  # LINE_STRIP: left, right, centre
+        assert (n_rows > 0) == (line["rows"] is not None) and n_rows <= 3
         assert vehicle["frame"] == line["frame"] and vehicle["stamp_ns"] == msg["stamp_ns"]
         assert (vehicle["rows"], vehicle["potholes"]) == (line["rows"], line["potholes"])
-    assert n_boxes > 20  # the sample has boxes to compare
+    assert n_boxes > 20  # the sample has boxes, rows and potholes to compare
+    assert all(line["rows"] is not None and line["potholes"] for line in lines)
     assert all(p["point_step"] == 16 and p["width"] > 1000 for p in got["points"])
 
 
