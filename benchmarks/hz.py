@@ -3,7 +3,8 @@ eager-PyTorch baseline on the same frames in the same run.
 
     python -m benchmarks.hz --data ROOT [--split test] [--model MODEL_DIR] [--frames 200]
                             [--threads N] [--mirror-pass] [--one-pass] [--onnx-pfn] [--two-calls]
-                            [--engines onnxruntime,openvino] [--json OUT]
+                            [--engines onnxruntime,openvino] [--save-detections NPZ]
+                            [--compare-detections NPZ] [--json OUT]
 
 Depth frames are read into memory first; each detector gets warm-up frames, then every
 frame's wall time (depth in memory -> detections out) and its stage times are kept.
@@ -22,6 +23,11 @@ takes it ("batched" per setup); --two-calls also times each mirror-pass setup as
 is the median CPU time of the process per frame, all its threads (a thread that spins shows here, and
 less of it is left to other programs on the vehicle's computer). --engines times every setup with each engine named (the first
 is the reference and keeps the plain names; the others add theirs: "int8 openvino").
+
+--save-detections writes every setup's boxes, labels and scores per frame; --compare-detections reads
+such a file (of another run, another commit: the same --data) and says per setup whether every box,
+label and score is the same bit for bit ("same_detections_as_saved"), the exact check that a change
+of speed changed no output.
 
 "machine" logs the CPU, its vector ISA from /proc/cpuinfo's flags (AVX2, FMA, AVX-512, VNNI, AMX)
 and the versions. "roofline" (with the train extra: torch and onnx) gives the GFLOP/s onnxruntime

@@ -3,6 +3,7 @@
     detector = Detector(model_dir)            # reads the config from the ONNX metadata
     detections = detector.detect(frame)       # DepthFrame -> Detections (a fresh copy)
     Detector(model_dir, post=post)            # post-processing other than the model's own
+    detector.detect_pillars(frame, *detector.front(frame))   # detect() in its two halves
 
 Stages, each timed under its fixed name: backproject -> pillarize -> pfn -> scatter ->
 backbone_head -> decode, here, then nms -> box_fusion -> pothole_heights in the one post-processing
