@@ -314,6 +314,8 @@ def run(args: argparse.Namespace, stop: StopSignals | None = None) -> int:
     session = Ros2Session(args) if needs_session(args) else None
     source = open_source(args, mount, session)
     try:
+        if session is not None:
+            session.follow(source)  # the ROS 2 and Foxglove outputs' stamps
         return _run(args, source, mount, stop, session)
     finally:
         close = getattr(source, "close", None)

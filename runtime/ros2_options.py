@@ -126,16 +126,31 @@ def check_ros2_options(args: argparse.Namespace) -> None:
 
 
 class Ros2Session:
-    """What the ROS 2 source and sinks of one run share: the type store, one DDS participant
-    (made only when a DDS topic is used) and the frame stamps. Closed once, by whoever is last."""
+    """What the ROS 2 source and the ROS 2 and Foxglove sinks of one run share: the frame stamps,
+    the type store and one DDS participant (each made when first used)."""
 
     def __init__(self, args: argparse.Namespace):
-        from .ros2.messages import FrameStamps, MessageStore
+        from .ros2.messages import FrameStamps
 
         self.args = args
-        self.store = MessageStore()
         self.stamps = FrameStamps()
+        self._store = None
         self._transport = None
+
+    def follow(self, source) -> None:
+        """Stamp the outputs from this source's stamps (ros2.messages.FrameStamps): a bag's
+        frames get their own header stamps back, so its outputs play in step with it."""
+        self.stamps.source = source
+        if source.kind == "bag":
+            self.stamps.origin_ns = bag_first_stamp_ns(source)
+
+    @property
+    def store(self):
+        if self._store is None:
+            from .ros2.messages import MessageStore
+
+            self._store = MessageStore()
+        return self._store
 
     @property
     def transport(self):
@@ -147,16 +162,26 @@ class Ros2Session:
 
 
 def needs_session(args: argparse.Namespace) -> bool:
-    return bool(args.ros2 or args.ros2_bag or args.camera == "ros2")
+    return bool(args.ros2 or args.ros2_bag or args.camera == "ros2" or args.foxglove or args.foxglove_mcap)
+
+
+def bag_first_stamp_ns(source) -> int:
+    """The header stamp of a BagReplay's first depth message: the origin of its frames' stamp_s."""
+    from .sources.bag import header_stamp_ns, import_anyreader
+
+    AnyReader, typestore = import_anyreader()
+    with AnyReader([source.path], default_typestore=typestore) as reader:
+        conns = [c for c in reader.connections if c.topic == source.depth_topic]
+        for conn, _, raw in reader.messages(connections=conns):
+            return header_stamp_ns(reader.deserialize(raw, conn.msgtype))
+    raise AgoppError(f"{source.path}: depth topic {source.depth_topic} has no messages")
 
 
 def open_ros2_source(args: argparse.Namespace, session: Ros2Session, mount):
     from .sources.ros2 import Ros2Source
 
-    source = Ros2Source.open(session.transport, session.store, args.depth_topic, mount, args.info_topic,
-                             args.ros2_input_qos or "sensor", args.ros2_idle or 0.0)
-    session.stamps.source = source  # outputs carry the input images' stamps
-    return source
+    return Ros2Source.open(session.transport, session.store, args.depth_topic, mount, args.info_topic,
+                           args.ros2_input_qos or "sensor", args.ros2_idle or 0.0)
 
 
 def ros2_sinks(args: argparse.Namespace, session: Ros2Session | None, class_names) -> list:
@@ -165,12 +190,10 @@ def ros2_sinks(args: argparse.Namespace, session: Ros2Session | None, class_name
     out = []
     try:
         if args.foxglove or args.foxglove_mcap:
-            from .ros2.messages import FrameStamps
             from .sinks.foxglove import FoxgloveSink, parse_host_port
 
             server = parse_host_port(args.foxglove) if args.foxglove else None
-            stamps = session.stamps if session is not None else FrameStamps()
-            sink = FoxgloveSink(server, args.foxglove_mcap, class_names, stamps, args.ros2_frame_id or "base_link")
+            sink = FoxgloveSink(server, args.foxglove_mcap, class_names, session.stamps, args.ros2_frame_id or "base_link")
             out.append(sink)
             if server is not None:
                 print(f"foxglove: ws://{server[0]}:{sink.port}", file=sys.stderr)

@@ -75,21 +75,22 @@ def heading_quaternion(heading_rad: float) -> tuple[float, float, float, float]:
 class FrameStamps:
     """The header stamp of a frame's messages, in integer nanoseconds since 1970.
 
-    - A source that knows its stamps' origin (the ROS 2 source's `stamp0_ns`: the first image's
-      header stamp) gives the input image's stamp back exactly: origin + frame.stamp_s.
-    - Another stamped source (a bag, a camera: stamps relative to its first frame) gives the run's
-      start on the wall clock + frame.stamp_s, so the spacing of the recording is kept.
-    - A source without stamps (a dataset replay) gives the wall clock when the frame was written.
+    Stamped sources give frame.stamp_s relative to their first frame; the origin added back is
+    - the ROS 2 source's `stamp0_ns` (its first image's header stamp), or a bag's first depth
+      message's header stamp (`origin_ns`, set by the caller): the input's stamps come back exactly;
+    - else (a camera) the run's start on the wall clock, so the spacing of the frames is kept.
+    A source without stamps (a dataset replay) gives the wall clock when the frame was written.
     """
 
-    def __init__(self, source=None):
+    def __init__(self, source=None, origin_ns: int | None = None):
         self.source = source
+        self.origin_ns = origin_ns
         self.wall0_ns = time.time_ns()
 
     def stamp_ns(self, frame: DepthFrame, has_stamp: bool) -> int:
         if not has_stamp:
             return time.time_ns()
-        origin = getattr(self.source, "stamp0_ns", None)
+        origin = self.origin_ns if self.origin_ns is not None else getattr(self.source, "stamp0_ns", None)
         return (self.wall0_ns if origin is None else int(origin)) + int(round(float(frame.stamp_s) * 1e9))
 
 

@@ -1,6 +1,6 @@
 """agopp-run --ros2: each frame's outputs published on ROS 2 topics over DDS.
 
-    sink = Ros2Sink(Ros2Topics("/agopp", "base_link"), transport, store, stamps, class_names)
+    sink = Ros2Sink(Ros2Topics("/agopp", "base_link"), transport, store, stamps, "reliable")
     sink.write(frame, detections, context)
     sink.close()
 

@@ -149,3 +149,37 @@ def test_an_existing_bag_folder_is_refused(tmp_path):
     assert r.stderr.splitlines() == [f"error: --ros2-bag {tmp_path / 'bag'}: exists already; a rosbag2 is written into "
                                      f"a new folder"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bag"]
+
+
+def test_a_replayed_bag_gives_its_own_stamps_back(tmp_path, sample_depth_folder):
+    """--replay BAG --ros2-bag OUT: OUT's messages carry the camera bag's header stamps, so
+    `ros2 bag play` plays the two in step."""
+    from rosbags.highlevel import AnyReader
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    from agopp.runtime.formats.kitti import read_depth_png
+    from agopp.runtime.ros2.messages import CAMERA_INFO, IMAGE, MessageStore
+
+    from conftest import MOUNT
+
+    _, _, frames = sample_depth_folder
+    store = MessageStore()
+    stamps = [1_797_000_123_000_000_000 + i * 33_366_667 + 11 for i in range(3)]
+    with Writer(tmp_path / "camera", version=8, storage_plugin=StoragePlugin.MCAP) as w:
+        image = w.add_connection("/cam/depth/image_raw", IMAGE, typestore=store.store)
+        info = w.add_connection("/cam/depth/camera_info", CAMERA_INFO, typestore=store.store)
+        for f, stamp in zip(frames, stamps):
+            depth = read_depth_png(f["png"])
+            fx, fy, cx, cy = f["K"]
+            w.write(info, stamp, store.serialize(store.camera_info(fx, fy, cx, cy, depth.shape[1], depth.shape[0],
+                                                                   stamp, "cam")))
+            w.write(image, stamp + 1000, store.serialize(store.depth_image(depth, stamp, "cam")))
+    r = run_agopp(["--replay", tmp_path / "camera", "--mount", MOUNT, "--ros2-bag", tmp_path / "out",
+                   "--jsonl", tmp_path / "run.jsonl", "--quiet"])
+    assert r.returncode == 0, r.stderr
+    with AnyReader([tmp_path / "out"], default_typestore=store.store) as reader:
+        conns = [c for c in reader.connections if c.topic == "/agopp/detections"]
+        got = [(t, m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec)
+               for t, m in ((t, reader.deserialize(raw, c.msgtype)) for c, t, raw in reader.messages(connections=conns))]
+    assert got == [(s, s) for s in stamps]
+    assert [line["t"] for line in jsonl(tmp_path / "run.jsonl")] == [round((s - stamps[0]) * 1e-9, 6) for s in stamps]

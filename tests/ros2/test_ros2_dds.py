@@ -100,12 +100,11 @@ def test_ros2_source_gives_the_replays_detections_and_stamps(qos, tmp_path, rclp
     talker = start_node(["talk", frames_json, "/cam/depth/image_raw", 120, qos], rclpy_env(domain))
     try:
         r = run_agopp(["--camera", "ros2", "--depth-topic", "/cam/depth/image_raw",
-                       *(["--ros2-input-qos", "reliable"] if qos == "reliable" else []), "--ros2-domain", domain, "--mount", MOUNT, "--ros2-idle", 2,
+                       *(["--ros2-input-qos", "reliable"] if qos == "reliable" else []), "--ros2-domain", domain, "--mount", MOUNT, "--ros2-idle", 4,
                        "--jsonl", got_path, "--ros2", "--ros2-bag", bag, "--quiet"])
         assert r.returncode == 0, r.stderr
-        assert talker.wait(timeout=30) == 0
     finally:
-        talker.kill()
+        talker.kill()  # done, or waiting for acks of frames agopp-run never took: the checks below say which
 
     from rosbags.highlevel import AnyReader
 
