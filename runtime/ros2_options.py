@@ -187,6 +187,8 @@ def open_ros2_source(args: argparse.Namespace, session: Ros2Session, mount):
 def ros2_sinks(args: argparse.Namespace, session: Ros2Session | None, class_names) -> list:
     """The sinks of --foxglove / --foxglove-mcap, --ros2 and --ros2-bag, in that order: the server,
     whose port may be taken, before anything that makes a file."""
+    if session is None and needs_session(args):  # a caller that opened no ROS 2 source
+        session = Ros2Session(args)
     out = []
     try:
         if args.foxglove or args.foxglove_mcap:
