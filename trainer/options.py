@@ -71,8 +71,19 @@ def average_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True, help="the averaged checkpoint to write (atomically)")
     p.add_argument("--set", action="append", default=[], metavar="post.FIELD=VALUE",
                    help="change a post-processing default of the output, e.g. post.mirror_pass=true (repeatable)")
+    p.add_argument("--weights", type=weight_list, metavar="W1,W2,...",
+                   help="one weight per checkpoint, >= 0, normalised to sum 1 (default: equal); two inputs, "
+                        "a fine-tune and its source, make a WiSE-FT interpolation")
     add_version(p)
     return p
+
+
+def weight_list(text: str) -> list[float]:
+    """'0.6,0.4' -> [0.6, 0.4] (argparse type: a bad list is a usage error naming the option)."""
+    try:
+        return [float(x) for x in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
 
 
 def check_train_options(args: argparse.Namespace) -> None:

@@ -62,8 +62,8 @@ def test_cli_writes_a_checkpoint_of_the_mean_that_loads_everywhere(tiny_config, 
         else:
             assert torch.equal(got[k], v), k
     ckpt = torch.load(out, weights_only=True)
-    assert ckpt["averaged_from"] == [{"path": str(tmp_path / "a.pth"), "epoch": 4},
-                                     {"path": str(tmp_path / "b.pth"), "epoch": 3}]
+    assert ckpt["averaged_from"] == [{"path": str(tmp_path / "a.pth"), "epoch": 4, "weight": 0.5},
+                                     {"path": str(tmp_path / "b.pth"), "epoch": 3, "weight": 0.5}]
     # a warm start may begin from it
     init_cfg, init = read_init_weights(out, lambda c: c)
     assert init_cfg == tiny_config and init.epochs == 0
@@ -120,3 +120,45 @@ def test_cli_refusals_name_the_file_and_write_nothing(tiny_config, tmp_path, cap
     assert err.startswith("error: ") and expect in err and len(err.strip().splitlines()) == 1
     assert not out.exists()
     assert {p.name for p in tmp_path.iterdir()} <= {"a.pth", "b.pth"}  # no temporary file left either
+
+
+def test_weights_give_the_weighted_mean_in_float64(tiny_config, tmp_path, capsys):
+    sd_a = _write(tmp_path / "a.pth", tiny_config, 0)
+    sd_b = _write(tmp_path / "b.pth", tiny_config, 1)
+    out = tmp_path / "wise.pth"
+    assert main([str(tmp_path / "a.pth"), str(tmp_path / "b.pth"), "--weights", "3,1", "--out", str(out)]) == 0
+    assert "weighted mean of 2" in capsys.readouterr().err
+    got = load_model(out)[0].state_dict()
+    for k, v in sd_a.items():
+        if v.is_floating_point():
+            want = ((3.0 * v.double() + sd_b[k].double()) / 4.0).float()
+            assert torch.equal(got[k], want), k
+    assert [e["weight"] for e in torch.load(out, weights_only=True)["averaged_from"]] == [0.75, 0.25]
+
+
+@pytest.mark.parametrize("weights, expect", [("1,2,3", "3 weights for 2 checkpoints"),
+                                             ("1,-1", "each must be >= 0"), ("0,0", "their sum > 0")])
+def test_bad_weights_are_refused_and_write_nothing(tiny_config, tmp_path, capsys, weights, expect):
+    _write(tmp_path / "a.pth", tiny_config, 0)
+    _write(tmp_path / "b.pth", tiny_config, 1)
+    out = tmp_path / "o.pth"
+    assert main([str(tmp_path / "a.pth"), str(tmp_path / "b.pth"), "--weights", weights, "--out", str(out)]) == 1
+    assert expect in capsys.readouterr().err and not out.exists()
+
+
+def test_a_source_with_other_anchors_is_widened_before_averaging(tmp_path):
+    from test_widen_head import SOURCE_ANCHORS, TARGET_ANCHORS, small_config
+    from agopp.trainer.widen_head import widen_head
+
+    src_cfg, dst_cfg = small_config(SOURCE_ANCHORS).validate(), small_config(TARGET_ANCHORS).validate()
+    sd_dst = _write(tmp_path / "fine.pth", dst_cfg, 0)
+    sd_src = _write(tmp_path / "source.pth", src_cfg, 1)
+    out = tmp_path / "o.pth"
+    assert main([str(tmp_path / "fine.pth"), str(tmp_path / "source.pth"), "--weights", "1,1", "--out", str(out)]) == 0
+    model, cfg = load_model(out)
+    assert cfg == dst_cfg
+    widened = {**sd_src, **widen_head(sd_src, src_cfg, dst_cfg)}
+    got = model.state_dict()
+    for k, v in sd_dst.items():
+        if v.is_floating_point():
+            assert torch.equal(got[k], ((v.double() + widened[k].double()) / 2).float()), k
