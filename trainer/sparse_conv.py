@@ -46,14 +46,21 @@ def conv_output_shape(shape: Shape3, kernel: Shape3, stride: Shape3, padding: Sh
 @dataclass(frozen=True)
 class Rules:
     """Which input row feeds which output row through which kernel tap (spconv's "indice pairs"),
-    one entry per (input, tap, output) triple, grouped by tap, ascending output rows within a tap."""
+    as two gather tables, one column per tap: out_table[o, k] is the input row that output o
+    reads through tap k, and in_table[i, k] the output row that input i feeds through tap k. A
+    missing neighbour reads row N (out_table) or M (in_table): a zero row past the end. A tap
+    maps each input to at most one output (o = (i + padding - k) / stride), so in_table is the
+    exact inverse of out_table, and the backward pass gathers too instead of scattering."""
 
-    in_index: torch.Tensor  # (n,) int64 rows of the input features
-    tap: torch.Tensor  # (n,) int64 kernel taps, z-major, ascending
-    out_index: torch.Tensor  # (n,) int64 rows of the output
-    tap_counts: tuple[int, ...]  # entries of each tap, K of them
+    out_table: torch.Tensor  # (M, K) int64 in [0, N]
+    in_table: torch.Tensor  # (N, K) int64 in [0, M]
     out_coords: torch.Tensor  # (M, 4) int64 (b, iz, iy, ix)
     out_shape: Shape3
+
+    def pairs(self) -> torch.Tensor:
+        """(n, 3) int64 (input row, tap, output row) of every pair that exists, by output row."""
+        out_row, tap = (self.out_table < len(self.in_table)).nonzero(as_tuple=True)
+        return torch.stack([self.out_table[out_row, tap], tap, out_row], dim=1)
 
 
 def _unflat(flat: torch.Tensor, shape: Shape3) -> torch.Tensor:
@@ -75,7 +82,11 @@ def strided_output_coords(coords: torch.Tensor, shape: Shape3, kernel: Shape3, s
     ok = ((num % st) == 0).all(2) & (num >= 0).all(2) & (o < torch.tensor(out_shape)).all(2)
     batch = coords[:, None, :1].expand(-1, o.shape[1], 1)
     found = torch.cat([batch, o], dim=2)[ok]
-    return _unflat(torch.unique(_flat(found, out_shape)), out_shape)
+    # an occupancy grid read back in flat order: torch.unique's sorted sites without its sort
+    n_frames = int(coords[:, 0].max()) + 1 if len(coords) else 0
+    occupied = torch.zeros(n_frames * math.prod(out_shape), dtype=torch.bool)
+    occupied[_flat(found, out_shape)] = True
+    return _unflat(occupied.nonzero()[:, 0], out_shape)
 
 
 @torch.no_grad()
@@ -86,21 +97,78 @@ def conv_rules(coords: torch.Tensor, shape: Shape3, batch_size: int, kernel: Sha
     out_shape = conv_output_shape(shape, kernel, stride, padding)
     if out_coords is None:
         out_coords = coords
-    table = torch.full((batch_size * math.prod(shape),), -1, dtype=torch.int64)
-    table[_flat(coords, shape)] = torch.arange(len(coords))
-    st, pad = torch.tensor(stride), torch.tensor(padding)
+    N, M = len(coords), len(out_coords)
+    # a dense index grid (small at these grids) with one slot past the end for taps off the grid
+    n_cells = batch_size * math.prod(shape)
+    table = torch.full((n_cells + 1,), N, dtype=torch.int64)
+    table[_flat(coords, shape)] = torch.arange(N)
     taps = kernel_taps(kernel)
-    at = out_coords[:, None, 1:] * st - pad + taps[None]  # (M, K, 3) input cell of each tap
+    K = len(taps)
+    at = out_coords[:, None, 1:] * torch.tensor(stride) - torch.tensor(padding) + taps[None]  # (M, K, 3)
     inside = ((at >= 0) & (at < torch.tensor(shape))).all(2)
-    out_row, tap = inside.nonzero(as_tuple=True)
-    source = table[_flat(torch.cat([out_coords[out_row, :1], at[out_row, tap]], dim=1), shape)]
-    hit = source >= 0
-    source, tap, out_row = source[hit], tap[hit], out_row[hit]
-    # by tap, and within a tap by output row: index_add_ into ascending rows is many times faster
-    # on a CPU than into scattered ones (and a tap meets each output row at most once)
-    order = torch.argsort(tap * len(out_coords) + out_row)
-    counts = torch.bincount(tap, minlength=len(taps)).tolist()
-    return Rules(source[order], tap[order], out_row[order], tuple(counts), out_coords, out_shape)
+    nz, ny, nx = shape
+    flat = ((out_coords[:, None, 0] * nz + at[:, :, 0]) * ny + at[:, :, 1]) * nx + at[:, :, 2]
+    out_table = table[torch.where(inside, flat, n_cells)]  # (M, K)
+    # invert: row N collects the missing neighbours' writes and is dropped
+    in_table = torch.full((N + 1, K), M, dtype=torch.int64)
+    in_table[out_table, torch.arange(K)[None, :].expand(M, K)] = torch.arange(M)[:, None].expand(M, K)
+    return Rules(out_table, in_table[:N].contiguous(), out_coords, out_shape)
+
+
+CHUNK_VALUES = 1 << 20  # floats of one gathered block (4 MB in float32)
+
+
+def gather_matmul(features: torch.Tensor, table: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    """features (N, C) and a gather table (M, K) in [0, N] (N: a zero row) -> (M, c_out): row m
+    is the concatenation of features[table[m, k]] over k, times weight (K * C, c_out). In chunks
+    of rows, so the gathered (rows, K * C) block stays a few MB."""
+    out = features.new_empty(len(table), weight.shape[1])
+    for rows, block in gathered_blocks(features, table):
+        torch.mm(block, weight, out=out[rows])
+    return out
+
+
+def gathered_blocks(features: torch.Tensor, table: torch.Tensor):
+    """Yield (rows, block): block (n, K * C) holds features[table[rows]] rows concatenated over
+    the K taps, table[m, k] = N reading a zero row. The block's buffer is reused: use it before
+    the next one."""
+    M, K = table.shape
+    C = features.shape[1]
+    padded = torch.cat([features, features.new_zeros(1, C)])
+    step = max(1, CHUNK_VALUES // (K * C))
+    buffer = features.new_empty(min(step, M) * K, C)
+    for start in range(0, M, step):
+        rows = slice(start, min(start + step, M))
+        index = table[rows].reshape(-1)
+        # index_select into a kept buffer: faster than advanced indexing, and allocates nothing
+        block = torch.index_select(padded, 0, index, out=buffer[:len(index)])
+        yield rows, block.view(-1, K * C)
+
+
+class _SparseConvFunction(torch.autograd.Function):
+    """y = gather(x, out_table) @ W; the backward gathers again rather than keeping the gathered
+    block: dx = gather(dy, in_table) @ W^T per tap, dW = gather(x, out_table)^T @ dy."""
+
+    @staticmethod
+    def forward(ctx, features, weight, out_table, in_table):
+        ctx.save_for_backward(features, weight, out_table, in_table)
+        K, c_in, c_out = weight.shape
+        return gather_matmul(features, out_table, weight.reshape(K * c_in, c_out))
+
+    @staticmethod
+    def backward(ctx, grad):
+        features, weight, out_table, in_table = ctx.saved_tensors
+        K, c_in, c_out = weight.shape
+        grad = grad.contiguous()
+        grad_features = grad_weight = None
+        if ctx.needs_input_grad[0]:
+            grad_features = gather_matmul(grad, in_table, weight.transpose(1, 2).reshape(K * c_out, c_in))
+        if ctx.needs_input_grad[1]:
+            grad_weight = features.new_zeros(K * c_in, c_out)
+            for rows, block in gathered_blocks(features, out_table):
+                grad_weight.addmm_(block.T, grad[rows])
+            grad_weight = grad_weight.view(K, c_in, c_out)
+        return grad_features, grad_weight, None, None
 
 
 class SparseConv3d(nn.Module):
@@ -116,12 +184,6 @@ class SparseConv3d(nn.Module):
 
     def forward(self, features: torch.Tensor, rules: Rules) -> torch.Tensor:
         """features (N, c_in) at the rules' input sites -> (M, c_out) at rules.out_coords."""
-        out = features.new_zeros(len(rules.out_coords), self.weight.shape[2])
-        start = 0
-        # gather, matmul, scatter-add tap by tap: only the pairs that exist cost flops
-        for k, n in enumerate(rules.tap_counts):
-            if n:
-                rows = slice(start, start + n)
-                out.index_add_(0, rules.out_index[rows], features[rules.in_index[rows]] @ self.weight[k])
-            start += n
-        return out
+        # one gather and one matmul over all taps: a missing neighbour costs flops on a zero
+        # row, but one large matmul beats K small ones plus their scatter-adds on a CPU
+        return _SparseConvFunction.apply(features, self.weight, rules.out_table, rules.in_table)

@@ -15,6 +15,7 @@ from agopp.runtime.config import ModelConfig, VoxelConfig, with_overrides  # noq
 from agopp.runtime.errors import AgoppError  # noqa: E402
 from agopp.trainer.detectors import build_model  # noqa: E402
 from agopp.trainer.model import BackboneHead  # noqa: E402
+from agopp.trainer import sparse_conv  # noqa: E402
 from agopp.trainer.sparse_conv import SparseConv3d, conv_rules, strided_output_coords  # noqa: E402
 from agopp.trainer.voxel_model import (  # noqa: E402
     DenseMiddle,
@@ -252,11 +253,15 @@ def dense_grid(features, sites, shape):
     return grid.view(1, *shape, -1).permute(0, 4, 1, 2, 3)
 
 
+@pytest.mark.parametrize("chunk_values", [None, 60])
 @pytest.mark.parametrize("kind", ["submanifold", "strided", "collapse"])
-def test_sparse_conv_matches_dense_conv3d(kind):
+def test_sparse_conv_matches_dense_conv3d(kind, chunk_values, monkeypatch):
     """A submanifold conv is a dense Conv3d read at the input sites; a strided sparse conv a dense
     strided Conv3d read at the output sites, which are exactly the cells its receptive field
-    finds active (a max-pool of the occupancy); the gradients of features and weights agree."""
+    finds active (a max-pool of the occupancy); the gradients of features and weights agree.
+    chunk_values 60: gathered blocks of one to three rows, so the rows cross many block edges."""
+    if chunk_values is not None:
+        monkeypatch.setattr(sparse_conv, "CHUNK_VALUES", chunk_values)
     torch.manual_seed(0)
     shape = (6, 9, 7)
     kernel, stride, padding = {"submanifold": ((3, 3, 3), (1, 1, 1), (1, 1, 1)),
@@ -296,7 +301,7 @@ def test_sparse_rules_keep_frames_apart():
     """Two frames with the same cells: each output reads its own frame only."""
     sites = torch.tensor([[0, 1, 1, 1], [1, 1, 1, 1], [1, 1, 1, 2]])
     rules = conv_rules(sites, (3, 3, 3), 2, (3, 3, 3), (1, 1, 1), (1, 1, 1))
-    pairs = sorted(zip(rules.in_index.tolist(), rules.out_index.tolist()))
+    pairs = sorted((i, o) for i, _, o in rules.pairs().tolist())
     assert pairs == [(0, 0), (1, 1), (1, 2), (2, 1), (2, 2)]
 
 
@@ -338,9 +343,9 @@ def test_onnx_voxelnet_exports_second_only_for_its_example(tiny_config):
             want = wrapped(b.features, b.n_points, b.cells, b.batch_index)
         for g, w in zip(got, want):
             np.testing.assert_allclose(g, w.numpy(), atol=1e-4)
-    # SECOND traces too, but its rule books (which voxel feeds which, per tap) come from the
-    # coordinates through Python-side sizes that the tracer records as constants of the example
-    # frame: the graph runs that frame and refuses another
+    # SECOND traces too, but not as a model: its sparse convs are a custom autograd Function
+    # (trainer/sparse_conv.py) whose output the tracer keeps as a constant of the example frame,
+    # so the graph no longer reads the points at all; it gives the example's maps for any frame
     cfg = voxel_config(tiny_config, "second", middle_channels=(8, 8, 16))
     wrapped = Tensors(build_model(cfg)).eval()
     buf = io.BytesIO()
@@ -350,11 +355,8 @@ def test_onnx_voxelnet_exports_second_only_for_its_example(tiny_config):
                           dynamic_axes={k: {0: "V"} for k in ("points", "n_points", "coords", "batch_index")},
                           dynamo=False)
     sess = ort.InferenceSession(buf.getvalue())
-    feeds = [{"points": b.features.numpy(), "n_points": b.n_points.numpy(), "coords": b.cells.numpy(),
-              "batch_index": b.batch_index.numpy()} for b in (batch, other)]
+    assert {i.name for i in sess.get_inputs()} == {"coords", "batch_index"}
     with torch.no_grad():
         want = wrapped(*args)
-    for g, w in zip(sess.run(None, feeds[0]), want):
+    for g, w in zip(sess.run(None, {"coords": batch.cells.numpy(), "batch_index": batch.batch_index.numpy()}), want):
         np.testing.assert_allclose(g, w.numpy(), atol=1e-4)
-    with pytest.raises(Exception, match="ScatterND"):
-        sess.run(None, feeds[1])
