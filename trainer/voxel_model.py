@@ -115,13 +115,16 @@ class StackedVFE(nn.Module):
 def scatter_to_voxel_grid(vectors: torch.Tensor, coords: torch.Tensor, batch_index: torch.Tensor,
                           batch_size: int, shape: tuple[int, int, int]) -> torch.Tensor:
     """Voxel vectors (V, C) at coords (V, 3) (iz, iy, ix) of frames batch_index (V,) ->
-    (B, C, nz, ny, nx), zero where a cell has no voxel."""
+    (B, C, nz, ny, nx) in channels-last memory (torch.channels_last_3d), zero where a cell has
+    no voxel."""
     nz, ny, nx = shape
     C = vectors.shape[1]
     coords = coords.to(torch.int64)
     flat = ((batch_index.to(torch.int64) * nz + coords[:, 0]) * ny + coords[:, 1]) * nx + coords[:, 2]
     grid = vectors.new_zeros(batch_size * nz * ny * nx, C).index_put((flat,), vectors)
-    return grid.view(batch_size, nz, ny, nx, C).permute(0, 4, 1, 2, 3).contiguous()
+    # (B, nz, ny, nx, C) viewed as (B, C, nz, ny, nx) is channels-last already: no copy, and
+    # the CPU's oneDNN Conv3d runs about 1.6 times faster on it (docs/voxel-models.md)
+    return grid.view(batch_size, nz, ny, nx, C).permute(0, 4, 1, 2, 3)
 
 
 def _bn_relu_3d(c: int) -> list[nn.Module]:
@@ -144,7 +147,19 @@ class DenseMiddle(nn.Module):
 
     def forward(self, grid: torch.Tensor) -> torch.Tensor:
         """(B, c_in, nz, ny, nx) -> (B, c_out, ny, nx)."""
-        return self.net(grid)[:, :, 0]
+        # (the ONNX exporter takes no memory formats: traced, it is the plain chain)
+        conv_format = torch.contiguous_format if torch.jit.is_tracing() else torch.channels_last_3d
+        x = grid
+        for layer in self.net:
+            if isinstance(layer, nn.Conv3d):
+                # oneDNN's Conv3d is about 1.6 times faster in channels-last memory on this CPU,
+                # but BatchNorm3d's training statistics there lose accuracy (5e-3 off float64 at
+                # 2 x 20 x 120 x 80 cells, 6e-7 in contiguous memory): convs in channels-last,
+                # the rest contiguous
+                x = layer(x.contiguous(memory_format=conv_format)).contiguous()
+            else:
+                x = layer(x)
+        return x[:, :, 0]
 
 
 class SparseMiddle(nn.Module):

@@ -2,6 +2,7 @@
 the sparse convolutions (forward and gradients) against dense Conv3d, the whole models forward
 and backward, ONNX."""
 
+import copy
 import dataclasses
 import io
 import warnings
@@ -162,6 +163,27 @@ def test_middle_depth_is_what_the_convs_give(nz, n_stages, depth):
     with torch.no_grad():
         assert middle.net[:-3](torch.zeros(1, 2, nz, 2, 2)).shape[2] == depth
         assert middle(torch.zeros(1, 2, nz, 4, 6)).shape == (1, 3, 4, 6)
+
+
+def test_dense_middle_channels_last_convs_match_the_plain_chain():
+    """DenseMiddle runs its convs in channels-last memory: the same maps and gradients, in
+    training mode (batch statistics), as its layers run one after another in contiguous memory,
+    to float32 rounding against a float64 run."""
+    torch.manual_seed(0)
+    middle = DenseMiddle(8, (4, 8, 8), 6, 5).train()
+    grid = torch.relu(torch.randn(2, 8, 6, 10, 7)) * (torch.rand(2, 1, 6, 10, 7) < 0.3)
+    got_in = grid.clone().requires_grad_(True)
+    got = middle(got_in)
+    reference = copy.deepcopy(middle).double()
+    want_in = grid.double().requires_grad_(True)
+    want = reference.net(want_in)[:, :, 0]
+    torch.testing.assert_close(got.double(), want, rtol=1e-4, atol=1e-4)
+    upstream = torch.randn(want.shape, dtype=torch.float64)
+    (got * upstream.float()).sum().backward()
+    (want * upstream).sum().backward()
+    torch.testing.assert_close(got_in.grad.double(), want_in.grad, rtol=1e-4, atol=1e-4)
+    for p, q in zip(middle.parameters(), reference.parameters()):
+        torch.testing.assert_close(p.grad.double(), q.grad, rtol=1e-3, atol=1e-4)
 
 
 def test_dense_middle_macs_count_the_convs():
