@@ -1,4 +1,4 @@
-"""Sparse 3D convolution from torch's own ops (index lookup, gather, matmul, index_add), for
+"""Sparse 3D convolution from torch's own ops (index grids, gathers, matmuls), for
 SECOND's middle (trainer/voxel_model.py): a convolution computed only at active voxels.
 
 Why not spconv: spconv 2.3.8 (CPU wheel, with cumm 0.7.11) runs forward on the CPU, but its
