@@ -327,6 +327,18 @@ def test_sparse_rules_keep_frames_apart():
     assert pairs == [(0, 0), (1, 1), (1, 2), (2, 1), (2, 2)]
 
 
+
+def onnx_session(wrapped, args):
+    """onnxruntime on the TorchScript export of `wrapped`, the voxel axis V dynamic."""
+    ort = pytest.importorskip("onnxruntime")
+    buf = io.BytesIO()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        torch.onnx.export(wrapped, args, buf, input_names=["points", "n_points", "coords", "batch_index"],
+                          dynamic_axes={k: {0: "V"} for k in ("points", "n_points", "coords", "batch_index")},
+                          dynamo=False)
+    return ort.InferenceSession(buf.getvalue())
+
 def test_onnx_voxelnet_exports_second_only_for_its_example(tiny_config):
     """VoxelNet's whole forward traces to one ONNX graph that onnxruntime runs to the same maps, for
     any number of voxels; SECOND's only for the frame it was traced on."""
@@ -349,13 +361,7 @@ def test_onnx_voxelnet_exports_second_only_for_its_example(tiny_config):
     batch = voxel_batch(cfg, n_frames=1)
     args = (batch.features, batch.n_points, batch.cells, batch.batch_index)
     wrapped = Tensors(build_model(cfg)).eval()
-    buf = io.BytesIO()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        torch.onnx.export(wrapped, args, buf, input_names=["points", "n_points", "coords", "batch_index"],
-                          dynamic_axes={k: {0: "V"} for k in ("points", "n_points", "coords", "batch_index")},
-                          dynamo=False)
-    sess = ort.InferenceSession(buf.getvalue())
+    sess = onnx_session(wrapped, args)
     other = voxel_batch(cfg, seed=3, n_frames=1)  # another V: the voxel axis is dynamic
     for b in (batch, other):
         feed = {"points": b.features.numpy(), "n_points": b.n_points.numpy(), "coords": b.cells.numpy(),
@@ -370,13 +376,7 @@ def test_onnx_voxelnet_exports_second_only_for_its_example(tiny_config):
     # so the graph no longer reads the points at all; it gives the example's maps for any frame
     cfg = voxel_config(tiny_config, "second", middle_channels=(8, 8, 16))
     wrapped = Tensors(build_model(cfg)).eval()
-    buf = io.BytesIO()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        torch.onnx.export(wrapped, args, buf, input_names=["points", "n_points", "coords", "batch_index"],
-                          dynamic_axes={k: {0: "V"} for k in ("points", "n_points", "coords", "batch_index")},
-                          dynamo=False)
-    sess = ort.InferenceSession(buf.getvalue())
+    sess = onnx_session(wrapped, args)
     assert {i.name for i in sess.get_inputs()} == {"coords", "batch_index"}
     with torch.no_grad():
         want = wrapped(*args)
