@@ -342,7 +342,7 @@ def onnx_session(wrapped, args):
 def test_onnx_voxelnet_exports_second_only_for_its_example(tiny_config):
     """VoxelNet's whole forward traces to one ONNX graph that onnxruntime runs to the same maps, for
     any number of voxels; SECOND's only for the frame it was traced on."""
-    ort = pytest.importorskip("onnxruntime")
+    pytest.importorskip("onnxruntime")
     pytest.importorskip("onnx")
 
     class Tensors(torch.nn.Module):
