@@ -146,6 +146,7 @@ class FrameDataset(Dataset):
         self.augment = augment
         # frames outside this set get `augment` without its sensor part (TrainConfig.sensor_augment_split)
         self.sensor_frame_ids = sensor_frame_ids
+        self._augment_without_sensor = None if augment is None else dataclasses.replace(augment, sensor=None)
         self.database = database
         self.use_velodyne = use_velodyne
         self.assigner = assigner
@@ -188,7 +189,7 @@ class FrameDataset(Dataset):
             rng = np.random.default_rng((self.seed, self.epoch, i))
             aug = self.augment
             if self.sensor_frame_ids is not None and f.frame_id not in self.sensor_frame_ids:
-                aug = dataclasses.replace(aug, sensor=None)
+                aug = self._augment_without_sensor
             points, boxes, labels = augment_frame(points, boxes, labels, f.other_boxes, aug, rng,
                                                   self.database, f.frame_id, f.mount)
         inside = boxes_in_grid(boxes, self.cfg)

@@ -13,7 +13,7 @@ from agopp.runtime.errors import AgoppError, ConfigMismatch
 
 from .checkpoint import read_model_checkpoint
 from .detectors import build_model
-from .widen_head import head_anchors_differ, widen_head
+from .widen_head import widened_head_state
 
 @dataclass(frozen=True)
 class InitWeights:
@@ -68,13 +68,8 @@ def read_init_weights(path: Path, cfg_from_args: Callable[[ModelConfig], ModelCo
     cfg = cfg_from_args(saved_cfg)
     target = build_model(cfg).state_dict()
     if partial:
-        source = dict(ckpt["model"])
-        widened: tuple[str, ...] = ()
-        if head_anchors_differ(saved_cfg, cfg) and tuple(saved_cfg.classes) == tuple(cfg.classes):
-            # new anchor sizes: the head starts as the source's, copied per size (widen_head.py)
-            head = widen_head(ckpt["model"], saved_cfg, cfg)
-            source.update(head)
-            widened = tuple(head)
+        # new anchor sizes: the head starts as the source's, copied per size (widen_head.py)
+        source, widened = widened_head_state(dict(ckpt["model"]), saved_cfg, cfg)
         fit, skipped, _ = partial_weights(source, target, str(path))
         return cfg, InitWeights(fit, str(path), int(ckpt.get("epoch", 0)), skipped, widened)
     want = {k: tuple(v.shape) for k, v in target.items()}

@@ -39,7 +39,7 @@ from agopp.runtime.errors import AgoppError, ConfigMismatch
 
 from .checkpoint import read_model_checkpoint, save_checkpoint
 from .options import average_parser
-from .widen_head import head_anchors_differ, widen_head
+from .widen_head import widened_head_state
 
 
 def checked_weights(weights: Sequence[float] | None, n: int) -> list[float]:
@@ -78,7 +78,7 @@ def average_state_dicts(state_dicts: Sequence[dict], names: Sequence[str] | None
         if value.is_floating_point():
             total = torch.zeros(value.shape, dtype=torch.float64)
             for wi, sd in zip(w, state_dicts):
-                total += sd[key].to(torch.float64) if wi == 1.0 else wi * sd[key].to(torch.float64)
+                total += wi * sd[key].to(torch.float64)  # x * 1.0 is exact: equal weights are the plain mean
             out[key] = (total / sum(w)).to(value.dtype)
         else:
             out[key] = value.clone()
@@ -102,17 +102,13 @@ def average_checkpoints(paths: Sequence[str | Path], post_overrides: Sequence[st
     w = checked_weights(weights, len(paths))
     states = [ckpts[0]["model"]]
     for path, ckpt, cfg in zip(paths[1:], ckpts[1:], cfgs[1:]):
-        state = ckpt["model"]
-        widen = head_anchors_differ(cfg, cfgs[0]) and tuple(cfg.classes) == tuple(cfgs[0].classes)
-        # post-processing may differ, and anchors where the head is widened: compare the rest
-        same = dataclasses.replace(cfg, post=cfgs[0].post, anchors=cfgs[0].anchors) if widen else \
-            dataclasses.replace(cfg, post=cfgs[0].post)
+        state, widened = widened_head_state(ckpt["model"], cfg, cfgs[0])
+        # post-processing may differ, and anchors where the head was widened: compare the rest
+        same = dataclasses.replace(cfg, post=cfgs[0].post, anchors=cfgs[0].anchors if widened else cfg.anchors)
         try:
             require_same_config(cfgs[0], same, str(paths[0]), str(path))
         except ConfigMismatch as e:
             raise AgoppError(f"{path}: only checkpoints of one model can be averaged ({e})") from None
-        if widen:
-            state = {**state, **widen_head(state, cfg, cfgs[0])}
         states.append(state)
     config: ModelConfig = with_post_overrides(cfgs[0], list(post_overrides), "an averaged checkpoint")
     averaged = average_state_dicts(states, [str(p) for p in paths], w)

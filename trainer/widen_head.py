@@ -98,3 +98,12 @@ def head_anchors_differ(source_cfg: ModelConfig, target_cfg: ModelConfig) -> boo
     """True when the two configs' anchors (sizes, heights or yaws) are not the same."""
     return per_anchor_boxes(source_cfg).shape != per_anchor_boxes(target_cfg).shape or \
         not np.array_equal(per_anchor_boxes(source_cfg), per_anchor_boxes(target_cfg))
+
+
+def widened_head_state(state: dict, source_cfg: ModelConfig, target_cfg: ModelConfig) -> tuple[dict, tuple[str, ...]]:
+    """(state with its head's output convs widened to target_cfg's anchors, the names widened)
+    when the two configs' anchors alone differ (the same classes); else (state, ())."""
+    if not head_anchors_differ(source_cfg, target_cfg) or tuple(source_cfg.classes) != tuple(target_cfg.classes):
+        return state, ()
+    head = widen_head(state, source_cfg, target_cfg)
+    return {**state, **head}, tuple(head)
