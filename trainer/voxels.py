@@ -1,5 +1,6 @@
 """Points -> voxels (numba): the preprocessing of the voxel variants, SECOND and VoxelNet
-(trainer/voxel_model.py). The pillar variants' is runtime/pipeline/pillars.py, which this mirrors.
+(trainer/voxel_model.py). The pillar variants' is runtime/pipeline/pillars.py; both assign points
+with runtime/pipeline/grid_cells.py.
 
 Voxel cells over grid's ranges at network.voxel.size_m = (sx, sy, sz): ix = floor((x - x_lo) / sx),
 iy = floor((y - y_lo) / sy), iz = floor((z - z_lo) / sz), computed in float64 from the float32
@@ -20,6 +21,9 @@ import numpy as np
 from numba import njit
 
 from agopp.runtime.config import GridConfig, VoxelConfig
+from agopp.runtime.pipeline.grid_cells import (N_DROPPED_POINTS, N_DROPPED_SLOTS, N_OUTSIDE_POINTS,
+                                               N_POINTS_IN_DROPPED_SLOTS, N_SLOTS, assign_points_to_slots,
+                                               flat_cells_of_points)
 
 N_POINT_VALUES = 4  # x, y, z, r
 
@@ -63,57 +67,30 @@ class Voxels:
 
 
 @njit(cache=True)
-def _voxelize_kernel(points, lo, hi, size, voxel_of_cell, out_points, coords, n_points):
+def _voxelize_kernel(points, lo, hi, size, voxel_of_cell, cell_of_point, out_points, coords, n_points):
     nz, ny, nx = voxel_of_cell.shape
-    max_voxels, T, _ = out_points.shape
+    T = out_points.shape[1]
     # 1. Clear the cell map at the start: it holds the last frame's voxels.
     voxel_of_cell[:, :, :] = -1
-    n_voxels = 0
-    n_dropped_points = 0
-    n_dropped_voxels = 0
-    n_in_dropped = 0
-    n_outside = 0
-    # 2. Assign points to voxels in input order, keeping the first T of each.
-    for i in range(points.shape[0]):
-        x = np.float64(points[i, 0])
-        y = np.float64(points[i, 1])
-        z = np.float64(points[i, 2])
-        if not (lo[0] <= x < hi[0] and lo[1] <= y < hi[1] and lo[2] <= z < hi[2]):
-            n_outside += 1
-            continue
-        ix = min(int(np.floor((x - lo[0]) / size[0])), nx - 1)
-        iy = min(int(np.floor((y - lo[1]) / size[1])), ny - 1)
-        iz = min(int(np.floor((z - lo[2]) / size[2])), nz - 1)
-        v = voxel_of_cell[iz, iy, ix]
-        if v == -2:
-            n_in_dropped += 1
-            continue
-        if v == -1:
-            if n_voxels >= max_voxels:
-                voxel_of_cell[iz, iy, ix] = -2
-                n_dropped_voxels += 1
-                n_in_dropped += 1
-                continue
-            v = n_voxels
-            n_voxels += 1
-            voxel_of_cell[iz, iy, ix] = v
-            coords[v, 0] = iz
-            coords[v, 1] = iy
-            coords[v, 2] = ix
-            n_points[v] = 0
-        k = n_points[v]
-        if k >= T:
-            n_dropped_points += 1
-            continue
-        for c in range(4):
-            out_points[v, k, c] = points[i, c]
-        n_points[v] = k + 1
+    # 2. Assign points to voxels in input order, keeping the first T of each (grid_cells, as the
+    #    pillarizer). A voxel's flat cell goes to coords[:, 0] and is split into (iz, iy, ix) below.
+    counts = np.zeros(5, np.int64)
+    flat_cells_of_points(points, 0, points.shape[0], lo, hi, size, np.array([nz, ny, nx], np.int64), cell_of_point)
+    assign_points_to_slots(points, 0, cell_of_point, voxel_of_cell.reshape(-1), out_points, coords[:, 0], n_points,
+                           counts)
+    n_voxels = counts[N_SLOTS]
+    for v in range(n_voxels):
+        cell = coords[v, 0]
+        coords[v, 0] = cell // (ny * nx)
+        coords[v, 1] = (cell // nx) % ny
+        coords[v, 2] = cell % nx
     # 3. Zero each voxel's padding (the last frame's points may be there).
     for v in range(n_voxels):
         for k in range(n_points[v], T):
             for c in range(4):
                 out_points[v, k, c] = 0.0
-    return n_voxels, n_dropped_points, n_dropped_voxels, n_in_dropped, n_outside
+    return (n_voxels, counts[N_DROPPED_POINTS], counts[N_DROPPED_SLOTS], counts[N_POINTS_IN_DROPPED_SLOTS],
+            counts[N_OUTSIDE_POINTS])
 
 
 def voxelize(points: np.ndarray, grid: GridConfig, voxel: VoxelConfig, buffers: VoxelBuffers) -> Voxels:
@@ -129,7 +106,8 @@ def voxelize(points: np.ndarray, grid: GridConfig, voxel: VoxelConfig, buffers: 
     lo = np.array([grid.x_range_m[0], grid.y_range_m[0], grid.z_range_m[0]], np.float64)
     hi = np.array([grid.x_range_m[1], grid.y_range_m[1], grid.z_range_m[1]], np.float64)
     V, n_drop_pts, n_drop_vox, n_in_drop, n_out = _voxelize_kernel(
-        points, lo, hi, np.array(voxel.size_m, np.float64), buffers.voxel_of_cell, buffers.points,
+        points, lo, hi, np.array(voxel.size_m, np.float64), buffers.voxel_of_cell,
+        np.empty(points.shape[0], np.int32), buffers.points,
         buffers.coords, buffers.n_points)
     return Voxels(buffers.points[:V], buffers.coords[:V], buffers.n_points[:V], int(n_drop_pts), int(n_drop_vox),
                   int(n_in_drop), int(n_out))

@@ -4,6 +4,7 @@ Grid cells: ix = floor((x - x_lo) / s), iy = floor((y - y_lo) / s), computed in 
 the float32 point, s = grid.pillar_size_m, clamped to nx-1 / ny-1 where rounding would put a
 point just below the upper edge one cell out. A point belongs to the grid when
 x_lo <= x < x_hi, y_lo <= y < y_hi and z_lo <= z < z_hi (half-open, as GridConfig says).
+The assignment is grid_cells', which the voxel variants' voxelizer shares.
 
 Per kept point the features are (DESIGN.md's 9, OpenPCDet's zp for 10):
 
@@ -26,6 +27,8 @@ from numba import njit
 
 from ..arrays import Pillars
 from ..config import GridConfig
+from .grid_cells import (N_DROPPED_POINTS, N_DROPPED_SLOTS, N_OUTSIDE_POINTS, N_POINTS_IN_DROPPED_SLOTS, N_SLOTS,
+                         assign_points_to_slots, flat_cells_of_points)
 
 # The features that change sign when the cloud is mirrored in y (y, yc, yp): the rest keep theirs.
 Y_FEATURES = (1, 5, 8)  # spelt out in pillar_net._pillar_vectors_mirrored_kernel
@@ -55,70 +58,31 @@ class PillarBuffers:
         )
 
 
-# A point's cell in a loop of its own, before the loop that assigns points to pillars in order: with
-# no dependence from one point to the next it vectorizes (the two float64 divisions were most of the
-# old single loop's time: 1.0 -> 0.74 ms for the sample's 79k points). Same formula, same cells.
-@njit(cache=True, nogil=True)
-def _cells_of_points(points, start, stop, lo, hi, size, ny, nx, out):
-    for i in range(start, stop):
-        x = np.float64(points[i, 0])
-        y = np.float64(points[i, 1])
-        z = np.float64(points[i, 2])
-        if lo[0] <= x < hi[0] and lo[1] <= y < hi[1] and lo[2] <= z < hi[2]:
-            ix = min(int(np.floor((x - lo[0]) / size)), nx - 1)
-            iy = min(int(np.floor((y - lo[1]) / size)), ny - 1)
-            out[i - start] = iy * nx + ix
-        else:
-            out[i - start] = -1
-
-
 # nogil, as the back-projection's: Detector.front may run in a thread of its own
 @njit(cache=True, nogil=True)
 def _pillarize_kernel(points, lo, hi, size, use_zp, pillar_of_cell, cell_of_point, features, cells, n_points):
     ny, nx = pillar_of_cell.shape
-    max_pillars, M, F = features.shape
+    _, M, F = features.shape
     pillar_of_cell[:, :] = -1
-    pillar_of_flat_cell = pillar_of_cell.reshape(-1)  # a view
-    n_pillars = 0
-    n_dropped_points = 0
-    n_dropped_pillars = 0
-    n_in_dropped = 0
-    n_outside = 0
-    # 1. Assign points to pillars in input order, keeping the first M of each; the cells come a
-    #    scratch-full at a time (a cloud larger than grid.max_points, as augmentation may make, too).
+    # 1. Assign points to pillars in input order, keeping the first M of each (grid_cells: a pillar is
+    #    a voxel one cell tall); the cells come a scratch-full at a time (a cloud larger than
+    #    grid.max_points, as augmentation may make, too). A pillar's flat cell goes to cells[:, 0]
+    #    and is split into (iy, ix) below.
+    shape = np.array([1, ny, nx], np.int64)
+    sizes = np.array([size, size, hi[2] - lo[2]], np.float64)
+    counts = np.zeros(5, np.int64)
     N = points.shape[0]
     chunk = cell_of_point.shape[0]
     for start in range(0, N, chunk):
         stop = min(N, start + chunk)
-        _cells_of_points(points, start, stop, lo, hi, size, ny, nx, cell_of_point)
-        for i in range(start, stop):
-            cell = cell_of_point[i - start]
-            if cell < 0:
-                n_outside += 1
-                continue
-            p = pillar_of_flat_cell[cell]
-            if p == -2:
-                n_in_dropped += 1
-                continue
-            if p == -1:
-                if n_pillars >= max_pillars:
-                    pillar_of_flat_cell[cell] = -2
-                    n_dropped_pillars += 1
-                    n_in_dropped += 1
-                    continue
-                p = n_pillars
-                n_pillars += 1
-                pillar_of_flat_cell[cell] = p
-                cells[p, 0] = cell // nx
-                cells[p, 1] = cell % nx
-                n_points[p] = 0
-            k = n_points[p]
-            if k >= M:
-                n_dropped_points += 1
-                continue
-            for c in range(4):
-                features[p, k, c] = points[i, c]
-            n_points[p] = k + 1
+        flat_cells_of_points(points, start, stop, lo, hi, sizes, shape, cell_of_point)
+        assign_points_to_slots(points, start, cell_of_point[:stop - start], pillar_of_cell.reshape(-1), features,
+                               cells[:, 0], n_points, counts)
+    n_pillars = counts[N_SLOTS]
+    for p in range(n_pillars):
+        cell = cells[p, 0]
+        cells[p, 0] = cell // nx
+        cells[p, 1] = cell % nx
     # 2. Offsets from the kept points' mean and from the pillar's centre; zero the padding.
     z_centre = 0.5 * (lo[2] + hi[2])
     for p in range(n_pillars):
@@ -149,7 +113,8 @@ def _pillarize_kernel(points, lo, hi, size, use_zp, pillar_of_cell, cell_of_poin
         for k in range(n, M):
             for c in range(F):
                 features[p, k, c] = 0.0
-    return n_pillars, n_dropped_points, n_dropped_pillars, n_in_dropped, n_outside
+    return (n_pillars, counts[N_DROPPED_POINTS], counts[N_DROPPED_SLOTS], counts[N_POINTS_IN_DROPPED_SLOTS],
+            counts[N_OUTSIDE_POINTS])
 
 
 def pillarize(points: np.ndarray, grid: GridConfig, buffers: PillarBuffers, use_pillar_z_offset: bool) -> Pillars:
