@@ -9,8 +9,10 @@ The rooms below, each importing only from the ones under it:
     pipeline/   back-projection, pillars, the PFN, the onnxruntime sessions, the Detector
     post/       decode, NMS, box fusion, the mirror pass, Pothole heights: one postprocess chain
     vehicle/    tree rows and their tracking, the pothole report, drawing them
-    sources/    replays, bags, cameras, the mount (file or estimated)
-    sinks/      JSONL, KITTI, overlay, record, Rerun: one write(frame, detections, context)
+    sources/    replays, bags, cameras, ROS 2, the mount (file or estimated); from_args.py: a run's
+    sinks/      JSONL, KITTI, overlay, record, Rerun, ROS 2, Foxglove: one write(frame, detections,
+                context); run_sinks.py: a run's, opened and closed together
+    ros2/       ROS 2 messages and DDS, without ROS installed (ros2_options.py: their options)
     dataset/    agopp-dataset: backproject, check, SUSTech conversion, merge
     stop_signals.py  SIGINT/SIGTERM/SIGHUP end a run between two frames, outputs whole
     console.py  what every agopp-* command shows on stderr: --version, --quiet, progress, notices

@@ -19,9 +19,6 @@ stdout carries only data (`--jsonl -`); the progress bar, the summary and messag
 from __future__ import annotations
 
 import argparse
-import contextlib
-import dataclasses
-import itertools
 import signal
 import sys
 import time
@@ -32,22 +29,21 @@ import numpy as np
 from .config import add_post_switches, post_from_args
 from .console import add_version, check_ranges, notice_first_compile, progress
 from .errors import AgoppError
-from .model_files import DEFAULT_MODEL_DIR, SAMPLE_DIR, default_precision
+from .model_files import DEFAULT_MODEL_DIR, default_precision
 from .pipeline.engines import DEFAULT_ENGINE, ENGINES
 from .ros2_options import EPILOG as ROS2_EPILOG
-from .ros2_options import Ros2Session, add_ros2_arguments, check_ros2_options, needs_session, open_ros2_source, ros2_sinks
+from .ros2_options import Ros2Session, add_ros2_arguments, check_ros2_options, needs_session
 from .sinks.context import SinkContext
-from .sinks.jsonl import JSONL_RULE, JsonlSink
-from .sinks.kitti import KittiSink
+from .sinks.jsonl import JSONL_RULE
+from .sinks.run_sinks import DEFAULT_VIDEO_FPS, Sinks, check_snapshot_frames, parse_snapshot_frames
+from .sources.from_args import frames_of, open_source, with_auto_mount
 from .sources.live import CameraDisconnected, parse_resolution
 from .sources.mount_file import AUTO, parse_mount_argument
-from .sources.replay import open_replay
 from .stop_signals import RunStopped, StopSignals, ignore_stop_signals
 from .vehicle.outputs import VehicleOutputs
 from .vehicle.potholes import parse_vehicle
 from .vehicle.row_tracker import RowTracker
 
-DEFAULT_VIDEO_FPS = 10.0  # for replays, whose frames carry no rate
 STAMPED_KINDS = ("bag", "camera")  # sources whose frames carry the sensor's stamp (the JSON lines' t)
 
 EPILOG = """exit status:
@@ -148,100 +144,6 @@ def check_options(args: argparse.Namespace) -> None:
     check_ros2_options(args)
 
 
-def frames_of(source, loop: bool, max_frames: int | None):
-    """(pass, frame) pairs: the source's frames, again from the start under --loop (pass 1, 2, ...)."""
-    n = n_pass = 0
-    while True:
-        n_this_pass = 0
-        for frame in source:
-            if max_frames is not None and n >= max_frames:
-                return
-            yield n_pass, frame
-            n += 1
-            n_this_pass += 1
-        if not loop or n_this_pass == 0:
-            return
-        n_pass += 1
-
-
-def with_auto_mount(frames, n_frames: int, quiet: bool = False):
-    """Estimate the mount from the first n_frames of (pass, frame) pairs, print it, and give every
-    frame that mount."""
-    from .sources.mount_estimate import estimate_mount
-
-    frames = iter(frames)
-    first = list(itertools.islice(frames, n_frames))
-    estimate = estimate_mount([frame for _, frame in first])
-    print(f"mount auto: {estimate.describe()}", file=sys.stderr)
-    for n_pass, frame in itertools.chain(first, frames):
-        yield n_pass, dataclasses.replace(frame, mount=estimate.mount)
-
-
-def parse_snapshot_frames(text: str) -> set[int] | None:
-    if text.strip().lower() == "all":
-        return None
-    try:
-        indices = {int(t) for t in text.split(",") if t.strip()}
-    except ValueError:
-        raise AgoppError(f"--snapshot-frames {text!r}: expected frame indices like 0,10,20 or 'all'") from None
-    if not indices or min(indices) < 0:
-        raise AgoppError(f"--snapshot-frames {text!r}: expected frame indices >= 0")
-    return indices
-
-
-def check_snapshot_frames(args: argparse.Namespace, source) -> None:
-    """--snapshot-frames past the run's last frame would write nothing without a word: refused where
-    the run's length is known (a replay without --loop, or with --max-frames)."""
-    if not args.snapshot:
-        return
-    indices = parse_snapshot_frames(args.snapshot_frames)
-    n = args.max_frames if args.loop or source.kind == "camera" else \
-        min(len(source), args.max_frames or len(source))
-    if indices is not None and n is not None and max(indices) >= n:
-        raise AgoppError(f"--snapshot-frames {args.snapshot_frames!r}: frame {max(indices)} is past the run's last "
-                         f"frame ({n} frames, from 0)")
-
-
-def open_source(args: argparse.Namespace, mount, session: Ros2Session | None = None):
-    """The source the arguments name; a camera is opened (and fails) before any model loads."""
-    from .geometry.frames import Mount
-
-    # With --mount auto a source gets a stand-in mount: every frame's is replaced by the
-    # estimate before anything uses it.
-    given = Mount(1.0) if mount == AUTO else mount
-    if args.camera:
-        is_ros2 = args.camera == "ros2"
-        for flag, bad in (("--split", args.split), ("--loop", args.loop), ("--kitti-out", args.kitti_out),
-                          ("--depth-topic", args.depth_topic and not is_ros2), ("--color-topic", args.color_topic)):
-            if bad:
-                raise AgoppError(f"{flag} does not apply to a live camera")
-        if mount is None:
-            raise AgoppError("a camera has no mount of its own: give --mount height=...,pitch=...,roll=... "
-                             "(or a mount file, or --mount auto)")
-        if is_ros2:
-            return open_ros2_source(args, session, given)
-        size = parse_resolution(args.resolution)
-        if args.camera == "oak":
-            from .sources.camera_oak import OakCamera
-
-            return OakCamera.open(size, args.fps, given)
-        from .sources.camera_orbbec import OrbbecCamera
-
-        return OrbbecCamera.open(size, args.fps, given)
-    from .sources.bag import BagReplay, is_bag
-
-    path = SAMPLE_DIR if args.replay == "sample" else Path(args.replay)
-    if path.exists() and is_bag(path):
-        if args.split:
-            raise AgoppError("--split applies to dataset roots only, not to a bag")
-        return BagReplay.open(path, given, args.depth_topic, args.color_topic, args.rate)
-    for flag, bad in (("--depth-topic", args.depth_topic), ("--color-topic", args.color_topic),
-                      ("--rate recorded", args.rate == "recorded")):
-        if bad:
-            raise AgoppError(f"{flag} applies to bags only; {path} is not a bag")
-    return open_replay(path, args.split, given)
-
-
 def make_detector(args: argparse.Namespace):
     """The Detector the arguments name (a separate function so tests can stand in for it), with the
     post-processing built here once: the model's, with the command line's switches."""
@@ -253,57 +155,6 @@ def make_detector(args: argparse.Namespace):
     post = post_from_args(read_model_config(model_dir, precision).post, args, args.score_threshold)
     return Detector(model_dir, precision=precision, threads=args.threads, pixel_stride=args.pixel_stride, post=post,
                     engine=args.engine)
-
-
-class Sinks:
-    """Every output of a run, each written the same way (runtime/sinks/context.py); close() closes
-    each, even when one of them fails."""
-
-    def __init__(self, args: argparse.Namespace, class_names, session: Ros2Session | None = None):
-        self.items = []
-        try:
-            self._open(args, class_names, session)
-        except BaseException:  # a sink refused, or a stop while a FIFO waits for its reader
-            with contextlib.suppress(Exception):
-                self.close()  # those opened so far; the first error is the one to report
-            raise
-
-    def _open(self, args: argparse.Namespace, class_names, session: Ros2Session | None) -> None:
-        if args.kitti_out:
-            self.items.append(KittiSink(args.kitti_out))
-        if args.record:
-            from .sinks.record import RecordSink
-
-            self.items.append(RecordSink(args.record))
-        if args.video or args.snapshot:
-            from .sinks.overlay import OverlaySink, SnapshotFolder, VideoFile
-
-            fps = args.video_fps if args.video_fps is not None else (args.fps if args.camera else DEFAULT_VIDEO_FPS)
-            indices = parse_snapshot_frames(args.snapshot_frames) if args.snapshot else None
-            video = VideoFile(args.video, fps) if args.video else None
-            snapshots = SnapshotFolder(args.snapshot, indices) if args.snapshot else None
-            self.items.append(OverlaySink(video, snapshots))
-        if args.rerun:
-            from .sinks.rerun import RerunSink
-
-            self.items.append(RerunSink(args.rerun, class_names))
-        self.items.extend(ros2_sinks(args, session, class_names))
-        if args.jsonl:  # made last (written first): a sink refused above leaves no JSON lines file
-            self.items.insert(0, JsonlSink(args.jsonl))
-
-    def write(self, frame, detections, context: SinkContext) -> None:
-        for sink in self.items:
-            sink.write(frame, detections, context)
-
-    def close(self) -> None:
-        first_error = None
-        for sink in self.items:
-            try:
-                sink.close()
-            except Exception as e:  # close the others first, then report
-                first_error = first_error or e
-        if first_error is not None:
-            raise first_error
 
 
 def run(args: argparse.Namespace, stop: StopSignals | None = None) -> int:

@@ -6,9 +6,10 @@ import argparse
 
 import pytest
 
-from agopp.runtime.cli import build_parser, check_options, check_snapshot_frames, main
+from agopp.runtime.cli import build_parser, check_options, main
 from agopp.runtime.geometry.frames import Mount
 from agopp.runtime.model_files import SAMPLE_DIR
+from agopp.runtime.sinks.run_sinks import check_snapshot_frames
 from agopp.runtime.sources.mount_file import parse_mount_argument
 from agopp.runtime.sources.replay import open_replay
 
