@@ -104,7 +104,7 @@ def test_the_graph_sees_relative_and_lazy_imports():
     # relative, at module level
     assert "agopp.runtime.post.nms" in graph["agopp.runtime.post.postprocess"]
     # lazy, inside a function (the camera is imported only when asked for)
-    assert "agopp.runtime.sources.camera_oak" in graph["agopp.runtime.cli"]
+    assert "agopp.runtime.sources.camera_oak" in graph["agopp.runtime.sources.from_args"]
 
 
 def test_no_import_circle():
