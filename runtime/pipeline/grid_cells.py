@@ -31,29 +31,18 @@ def flat_cells_of_points(points, start, stop, lo, hi, size, shape, out):
     """out[i - start] = the flat cell of points[i] for i in [start, stop), or -1 outside the grid.
     lo, hi, size: (3,) float64 x, y, z; shape: (3,) int64 (nz, ny, nx)."""
     nz, ny, nx = shape[0], shape[1], shape[2]
-    if nz == 1:  # pillars: z is only tested, so no third division
-        for i in range(start, stop):
-            x = np.float64(points[i, 0])
-            y = np.float64(points[i, 1])
-            z = np.float64(points[i, 2])
-            if lo[0] <= x < hi[0] and lo[1] <= y < hi[1] and lo[2] <= z < hi[2]:
-                ix = min(int(np.floor((x - lo[0]) / size[0])), nx - 1)
-                iy = min(int(np.floor((y - lo[1]) / size[1])), ny - 1)
-                out[i - start] = iy * nx + ix
-            else:
-                out[i - start] = -1
-    else:
-        for i in range(start, stop):
-            x = np.float64(points[i, 0])
-            y = np.float64(points[i, 1])
-            z = np.float64(points[i, 2])
-            if lo[0] <= x < hi[0] and lo[1] <= y < hi[1] and lo[2] <= z < hi[2]:
-                ix = min(int(np.floor((x - lo[0]) / size[0])), nx - 1)
-                iy = min(int(np.floor((y - lo[1]) / size[1])), ny - 1)
-                iz = min(int(np.floor((z - lo[2]) / size[2])), nz - 1)
-                out[i - start] = (iz * ny + iy) * nx + ix
-            else:
-                out[i - start] = -1
+    for i in range(start, stop):
+        x = np.float64(points[i, 0])
+        y = np.float64(points[i, 1])
+        z = np.float64(points[i, 2])
+        if lo[0] <= x < hi[0] and lo[1] <= y < hi[1] and lo[2] <= z < hi[2]:
+            ix = min(int(np.floor((x - lo[0]) / size[0])), nx - 1)
+            iy = min(int(np.floor((y - lo[1]) / size[1])), ny - 1)
+            # pillars (nz = 1): no third division (LLVM takes the loop-invariant test out of the loop)
+            iz = 0 if nz == 1 else min(int(np.floor((z - lo[2]) / size[2])), nz - 1)
+            out[i - start] = (iz * ny + iy) * nx + ix
+        else:
+            out[i - start] = -1
 
 
 @njit(cache=True, nogil=True)
