@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agopp.runtime.config import post_from_flags
+from agopp.runtime.post_switches import post_from_flags
 from agopp.runtime.model_files import DEFAULT_MODEL_DIR, SAMPLE_DIR
 from agopp.runtime.pipeline.detector import Detector
 from agopp.runtime.pipeline.sessions import read_model_config

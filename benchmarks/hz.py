@@ -46,7 +46,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agopp.runtime.config import post_from_flags
+from agopp.runtime.post_switches import post_from_flags
 from agopp.runtime.model_files import DEFAULT_MODEL_DIR, SAMPLE_DIR, SHIPPED_CHECKPOINT, default_precision, model_files
 from agopp.runtime.pipeline.detector import Detector
 from agopp.runtime.pipeline.engines import DEFAULT_ENGINE, ENGINES, require_engine

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import add_post_switches, post_from_args
+from .post_switches import add_post_switches, post_from_args
 from .console import add_version, check_ranges, notice_first_compile, progress
 from .errors import AgoppError
 from .model_files import DEFAULT_MODEL_DIR, default_precision

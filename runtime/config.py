@@ -8,14 +8,13 @@ properties, never stored.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
-import types
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .config_plain import apply_assignments, flatten_plain, from_plain, to_plain
 from .errors import AgoppError, ConfigMismatch, DataError
 
 FORMAT_VERSION = 1
@@ -305,30 +304,6 @@ def load_config(path: str | Path) -> ModelConfig:
     return ModelConfig.from_json(text, str(path))
 
 
-def apply_assignments(d: dict, assignments: list[str], flag: str = "--set", noun: str = "config",
-                      form: str = "section.field=value") -> dict:
-    """Apply `section.field=value` assignments to a config's plain dict, in place (values parsed as
-    JSON, else as strings): the one parser behind --set (ModelConfig) and --train-set (TrainConfig).
-    flag, noun and form only word the errors ("--set 'x': no config field 'x'")."""
-    for item in assignments:
-        key, sep, raw = item.partition("=")
-        if not sep:
-            raise AgoppError(f"{flag} {item!r}: expected {form}")
-        try:
-            value = json.loads(raw)
-        except json.JSONDecodeError:
-            value = raw
-        node, parts = d, key.split(".")
-        for p in parts[:-1]:
-            if not isinstance(node, dict) or not isinstance(node.get(p), dict):
-                raise AgoppError(f"{flag} {item!r}: no {noun} section {p!r}")
-            node = node[p]
-        if parts[-1] not in node:
-            raise AgoppError(f"{flag} {item!r}: no {noun} field {key!r}")
-        node[parts[-1]] = value
-    return d
-
-
 def apply_train_sets(d: dict, assignments: list[str]) -> dict:
     """`--train-set field=value` assignments applied to a TrainConfig's plain dict (agopp-train)."""
     return apply_assignments(d, assignments, "--train-set", "training", "field=value")
@@ -337,61 +312,6 @@ def apply_train_sets(d: dict, assignments: list[str]) -> dict:
 def with_overrides(cfg: ModelConfig, assignments: list[str]) -> ModelConfig:
     """Apply `--set section.field=value` overrides (values parsed as JSON, else as strings)."""
     return ModelConfig.from_dict(apply_assignments(cfg.to_dict(), assignments), "--set")
-
-
-def post_from_flags(post: PostprocessConfig, *, score_threshold: float | None = None, raw_heights: bool = False,
-                    no_box_fusion: bool = False, mirror_pass: bool | None = None,
-                    no_pothole_gate: bool = False) -> PostprocessConfig:
-    """A model's post-processing with the command-line switches that agopp-run and agopp-eval share,
-    built once by the CLI and passed down whole: --score-threshold (None: the model's),
-    --raw-heights, --no-box-fusion, --mirror-pass / --no-mirror-pass (None: the model's),
-    --no-pothole-gate."""
-    changes: dict = {}
-    if score_threshold is not None:
-        changes["score_threshold"] = float(score_threshold)
-    if raw_heights:
-        changes["pothole_heights_from_points"] = False
-    if no_box_fusion:
-        changes["box_fusion"] = False
-    if mirror_pass is not None:
-        changes["mirror_pass"] = bool(mirror_pass)
-    if no_pothole_gate:
-        changes["pothole_min_depression_m"] = 0.0
-    return dataclasses.replace(post, **changes).validate()
-
-
-# The post-processing switches agopp-run and agopp-eval --model share: (flag, what it keeps).
-POST_SWITCHES = (
-    ("--raw-heights", "keep the network's pothole z and depth (skip measuring them in the cloud)"),
-    ("--no-box-fusion", "keep the boxes NMS kept (skip fusing each with the candidates it suppressed)"),
-    ("--no-pothole-gate", "keep Pothole boxes with no depression under them in the cloud (skip the depression gate)"),
-)
-
-
-def add_post_switches(parser, prefix: str = "") -> None:
-    """Add POST_SWITCHES and --mirror-pass / --no-mirror-pass to an argparse parser, each help text
-    after `prefix` (agopp-eval: "--model: "); `post_from_args` reads them back."""
-    import argparse
-
-    for flag, what in POST_SWITCHES:
-        parser.add_argument(flag, action="store_true", help=prefix + what)
-    parser.add_argument("--mirror-pass", action=argparse.BooleanOptionalAction, default=None,
-                        help=prefix + "also run the network on the cloud mirrored left-right and join both passes' "
-                        "boxes (about 1.7x the frame time; default: the model's post.mirror_pass, on in the shipped "
-                        "model)")
-
-
-def post_switches_given(args) -> list[str]:
-    """The flags of add_post_switches that a parsed command line set."""
-    given = [flag for flag, _ in POST_SWITCHES if getattr(args, flag[2:].replace("-", "_"))]
-    return given + (["--mirror-pass"] if args.mirror_pass is not None else [])
-
-
-def post_from_args(post: PostprocessConfig, args, score_threshold: float | None = None) -> PostprocessConfig:
-    """post_from_flags with the switches of add_post_switches as parsed."""
-    return post_from_flags(post, score_threshold=score_threshold, raw_heights=args.raw_heights,
-                           no_box_fusion=args.no_box_fusion, mirror_pass=args.mirror_pass,
-                           no_pothole_gate=args.no_pothole_gate)
 
 
 def with_post_overrides(cfg: ModelConfig, assignments: list[str], where: str) -> ModelConfig:
@@ -406,83 +326,8 @@ def with_post_overrides(cfg: ModelConfig, assignments: list[str], where: str) ->
 
 def require_same_config(a: ModelConfig, b: ModelConfig, name_a: str, name_b: str) -> None:
     """Raise ConfigMismatch naming the first field where a and b differ, with both values."""
-    fa, fb = _flatten(a.to_dict()), _flatten(b.to_dict())
+    fa, fb = flatten_plain(a.to_dict()), flatten_plain(b.to_dict())
     for key in sorted(set(fa) | set(fb)):
         va, vb = fa.get(key, "<missing>"), fb.get(key, "<missing>")
         if va != vb:
             raise ConfigMismatch(f"{name_a} has {key}={va}, {name_b} has {vb}")
-
-
-def _flatten(d, prefix=""):
-    out = {}
-    if isinstance(d, dict):
-        for k, v in d.items():
-            out.update(_flatten(v, f"{prefix}{k}."))
-    elif isinstance(d, list) and d and isinstance(d[0], dict):
-        for i, v in enumerate(d):
-            out.update(_flatten(v, f"{prefix}{i}."))
-    else:
-        out[prefix[:-1]] = d
-    return out
-
-
-def to_plain(obj):
-    """A config dataclass (ModelConfig, TrainConfig, their parts) -> plain dicts and lists for JSON."""
-    if dataclasses.is_dataclass(obj):
-        return {f.name: to_plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
-    if isinstance(obj, tuple):
-        return [to_plain(v) for v in obj]
-    return obj
-
-
-def from_plain(cls, d, where: str):
-    """Plain dict -> config dataclass `cls`, rejecting unknown and missing keys; `where` names the source."""
-    if not isinstance(d, dict):
-        raise AgoppError(f"{where}: expected an object for {cls.__name__}, got {type(d).__name__}")
-    hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(d) - names)
-    missing = sorted(names - set(d) - set(getattr(cls, "ADDED_AFTER_FORMAT_1", ())))
-    if unknown:
-        raise AgoppError(f"{where}: unknown key(s) {unknown} in {cls.__name__}")
-    if missing:
-        raise AgoppError(f"{where}: missing key(s) {missing} in {cls.__name__}")
-    kwargs = {name: _coerce(hints[name], d[name], f"{where}.{name}") for name in names if name in d}
-    return cls(**kwargs)
-
-
-def _coerce(tp, value, where: str):
-    origin = typing.get_origin(tp)
-    args = typing.get_args(tp)
-    if dataclasses.is_dataclass(tp):
-        return from_plain(tp, value, where)
-    if origin in (typing.Union, types.UnionType):
-        if value is None and type(None) in args:
-            return None
-        inner = [a for a in args if a is not type(None)]
-        return _coerce(inner[0], value, where)
-    if origin is tuple:
-        if not isinstance(value, (list, tuple)):
-            raise AgoppError(f"{where}: expected a list, got {value!r}")
-        if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_coerce(args[0], v, f"{where}[{i}]") for i, v in enumerate(value))
-        if len(value) != len(args):
-            raise AgoppError(f"{where}: expected {len(args)} values, got {len(value)}")
-        return tuple(_coerce(a, v, f"{where}[{i}]") for i, (a, v) in enumerate(zip(args, value)))
-    if tp is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise AgoppError(f"{where}: expected a number, got {value!r}")
-        return float(value)
-    if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise AgoppError(f"{where}: expected an integer, got {value!r}")
-        return value
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise AgoppError(f"{where}: expected true or false, got {value!r}")
-        return value
-    if tp is str:
-        if not isinstance(value, str):
-            raise AgoppError(f"{where}: expected a string, got {value!r}")
-        return value
-    raise TypeError(f"{where}: unsupported config type {tp}")

@@ -7,7 +7,7 @@ from __future__ import annotations
 import typing
 from dataclasses import dataclass, field
 
-from agopp.runtime.config import from_plain, to_plain
+from agopp.runtime.config_plain import from_plain, to_plain
 from agopp.runtime.errors import AgoppError
 
 from .augment import AugmentConfig

@@ -58,7 +58,7 @@ class Detector:
         # None: the stride the model was trained with (grid.pixel_stride), coarser for an image whose
         # points would overflow grid.max_points, as the trainer back-projects; an int forces it.
         self.pixel_stride = pixel_stride
-        # The post-processing the caller built once (runtime.config.post_from_flags); None: the model's own.
+        # The post-processing the caller built once (runtime.post_switches.post_from_flags); None: the model's own.
         self.post: PostprocessConfig = (self.config.post if post is None else post).validate()
         g, n = self.config.grid, self.config.network
         ny, nx = g.shape

@@ -4,7 +4,9 @@ import dataclasses
 
 import pytest
 
-from agopp.runtime.config import PostprocessConfig, apply_assignments, post_from_flags
+from agopp.runtime.config import PostprocessConfig
+from agopp.runtime.config_plain import apply_assignments
+from agopp.runtime.post_switches import post_from_flags
 from agopp.runtime.errors import AgoppError
 from agopp.runtime.model_files import default_precision, model_files
 

@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from agopp.runtime.config import add_post_switches, post_from_args, post_switches_given
+from agopp.runtime.post_switches import add_post_switches, post_from_args, post_switches_given
 from agopp.runtime.console import add_version, check_ranges, is_torch_missing, needs_torch, ranges_help
 from agopp.runtime.errors import AgoppError
 from agopp.runtime.formats.atomic import write_text_atomic
