@@ -10,8 +10,9 @@ PointPillars backbone (transposed-conv up-sampling, no ECA), as the paper's base
               strides left to the backbone, which has its own) -> z collapsed by a (D, 1, 1)
               sparse conv to C
     voxelnet  stacked VFE (VoxelNet's VFE-1, VFE-2: per point Linear-BN-ReLU beside the voxel's
-              max of it; then Linear-BN-ReLU and the max, one vector per voxel) scattered into
-              a dense grid -> dense Conv3d middle, each stage after the first halving z -> z
+              max of it; then Linear-BN-ReLU and the max, one vector per voxel) -> Conv3d
+              middle, each stage after the first halving z: the first conv in scatter form from
+              the voxels alone (its dense input grid is zero elsewhere), the others dense -> z
               collapsed by a (D, 1, 1) conv to C
 
 Middle stage widths are network.voxel.middle_channels; stage 0 keeps z, each later one halves
@@ -20,6 +21,7 @@ it (stride 2, padding 1: nz -> ceil(nz / 2)). agopp-export refuses both (ONNX: d
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING
 
 import torch
@@ -29,7 +31,7 @@ from agopp.runtime.arrays import HeadMaps
 from agopp.runtime.config import ModelConfig
 
 from .model import BN_EPS, BN_MOMENTUM, BackboneHead
-from .sparse_conv import SparseConv3d, conv_rules, strided_output_coords
+from .sparse_conv import SparseConv3d, conv_rules, kernel_taps, strided_output_coords
 
 if TYPE_CHECKING:
     from .data import Batch
@@ -116,14 +118,14 @@ def scatter_to_voxel_grid(vectors: torch.Tensor, coords: torch.Tensor, batch_ind
                           batch_size: int, shape: tuple[int, int, int]) -> torch.Tensor:
     """Voxel vectors (V, C) at coords (V, 3) (iz, iy, ix) of frames batch_index (V,) ->
     (B, C, nz, ny, nx) in channels-last memory (torch.channels_last_3d), zero where a cell has
-    no voxel."""
+    no voxel. VoxelNet's first conv reads this grid only when traced (ONNX); in training and eval
+    it runs from the voxels themselves (scatter_conv3d), and the tests compare the two."""
     nz, ny, nx = shape
     C = vectors.shape[1]
     coords = coords.to(torch.int64)
     flat = ((batch_index.to(torch.int64) * nz + coords[:, 0]) * ny + coords[:, 1]) * nx + coords[:, 2]
     grid = vectors.new_zeros(batch_size * nz * ny * nx, C).index_put((flat,), vectors)
-    # (B, nz, ny, nx, C) viewed as (B, C, nz, ny, nx) is channels-last already: no copy, and
-    # the CPU's oneDNN Conv3d runs about 1.6 times faster on it (docs/voxel-models.md)
+    # (B, nz, ny, nx, C) viewed as (B, C, nz, ny, nx) is channels-last already: no copy
     return grid.view(batch_size, nz, ny, nx, C).permute(0, 4, 1, 2, 3)
 
 
@@ -131,26 +133,97 @@ def _bn_relu_3d(c: int) -> list[nn.Module]:
     return [nn.BatchNorm3d(c, eps=BN_EPS, momentum=BN_MOMENTUM), nn.ReLU()]
 
 
+@torch.no_grad()
+def scatter_rows(coords: torch.Tensor, batch_index: torch.Tensor, batch_size: int,
+                 shape: tuple[int, int, int]) -> torch.Tensor:
+    """(V, 27) int64: the output cell that voxel v feeds through tap k of a 3x3x3 conv with
+    padding 1 (kernel_taps order, z-major), the voxel's cell + 1 - k, as a row of the
+    channels-last (B * nz * ny * nx, C) output; a cell off the grid (what zero padding drops)
+    is row B * nz * ny * nx, one past the end."""
+    nz, ny, nx = shape
+    at = coords.to(torch.int64)[:, None, :] + 1 - kernel_taps((3, 3, 3))[None]  # (V, 27, 3)
+    inside = ((at >= 0) & (at < torch.tensor(shape))).all(2)
+    flat = ((batch_index.to(torch.int64)[:, None] * nz + at[:, :, 0]) * ny + at[:, :, 1]) * nx + at[:, :, 2]
+    return torch.where(inside, flat, batch_size * nz * ny * nx)
+
+
+class _ScatterConvFunction(torch.autograd.Function):
+    """The 3x3x3 conv (padding 1, no bias) of a grid that is zero but at V voxels, in scatter
+    form: y = x @ W, W (c_in, 27 * c_out), each tap's rows added into the output at their cells
+    (rows: scatter_rows, a missing cell row n_cells, dropped). Backward gathers the output
+    gradient at those cells: dx = G @ W^T, dW = x^T @ G, G (V, 27 * c_out)."""
+
+    @staticmethod
+    def forward(ctx, features, weight, rows, batch_size, shape):
+        ctx.save_for_backward(features, weight, rows)
+        c_out, c_in = weight.shape[:2]
+        w = weight.reshape(c_out, c_in, 27).permute(1, 2, 0).reshape(c_in, 27 * c_out)
+        n_cells = batch_size * math.prod(shape)
+        out = features.new_zeros(n_cells + 1, c_out)
+        out.index_add_(0, rows.reshape(-1), torch.mm(features, w).view(-1, c_out))
+        ctx.dense = (batch_size, *shape)
+        return out[:n_cells].view(batch_size, *shape, c_out).permute(0, 4, 1, 2, 3).contiguous()
+
+    @staticmethod
+    def backward(ctx, grad):
+        features, weight, rows = ctx.saved_tensors
+        c_out, c_in = weight.shape[:2]
+        n_cells = math.prod(ctx.dense)
+        # the output gradient channels last, with a zero row past the end for the dropped taps
+        padded = grad.new_zeros(n_cells + 1, c_out)
+        padded[:n_cells].view(*ctx.dense, c_out).copy_(grad.permute(0, 2, 3, 4, 1))
+        gathered = torch.index_select(padded, 0, rows.reshape(-1)).view(len(rows), 27 * c_out)
+        w = weight.reshape(c_out, c_in, 27).permute(1, 2, 0).reshape(c_in, 27 * c_out)
+        grad_features = grad_weight = None
+        if ctx.needs_input_grad[0]:
+            grad_features = torch.mm(gathered, w.T)
+        if ctx.needs_input_grad[1]:
+            grad_weight = torch.mm(features.T, gathered).view(c_in, 27, c_out).permute(2, 0, 1).reshape(weight.shape)
+        return grad_features, grad_weight, None, None, None
+
+
+def scatter_conv3d(vectors: torch.Tensor, coords: torch.Tensor, batch_index: torch.Tensor, batch_size: int,
+                   shape: tuple[int, int, int], weight: torch.Tensor) -> torch.Tensor:
+    """conv3d(scatter_to_voxel_grid(vectors, coords, batch_index, batch_size, shape), weight,
+    padding=1) for a (c_out, c_in, 3, 3, 3) weight, from the V voxels alone: (B, c_out, nz, ny,
+    nx) contiguous, differentiable in vectors and weight."""
+    # a custom Function rather than torch ops (mm, index_add, slice, permute) under autograd: the
+    # same arithmetic, 0.41 s against 0.49 s forward and backward at batch 4 (docs/voxel-models.md)
+    return _ScatterConvFunction.apply(vectors, weight, scatter_rows(coords, batch_index, batch_size, shape),
+                                      batch_size, shape)
+
+
 class DenseMiddle(nn.Module):
     """VoxelNet's middle: Conv3d 3x3x3 + BN + ReLU per stage (stride (2, 1, 1) after the first),
-    then a (D, 1, 1) conv + BN + ReLU collapsing z: (B, c_in, nz, ny, nx) -> (B, c_out, ny, nx)."""
+    then a (D, 1, 1) conv + BN + ReLU collapsing z: voxel vectors on a (nz, ny, nx) grid ->
+    (B, c_out, ny, nx). The first conv reads a grid that is zero but at the voxels (about 4 %
+    of the cells): it runs in scatter form from the voxels alone (scatter_conv3d, the same
+    function as net[0] on the dense grid); the later stages are dense."""
 
-    def __init__(self, c_in: int, widths: tuple[int, ...], nz: int, c_out: int):
+    def __init__(self, c_in: int, widths: tuple[int, ...], shape: tuple[int, int, int], c_out: int):
         super().__init__()
+        self.shape = shape
         layers: list[nn.Module] = []
         for i, c in enumerate(widths):
             layers += [nn.Conv3d(c_in if i == 0 else widths[i - 1], c, 3, stride=(1 if i == 0 else 2, 1, 1),
                                  padding=1, bias=False), *_bn_relu_3d(c)]
-        D = middle_depth(nz, len(widths))
+        D = middle_depth(shape[0], len(widths))
         layers += [nn.Conv3d(widths[-1], c_out, (D, 1, 1), bias=False), *_bn_relu_3d(c_out)]
         self.net = nn.Sequential(*layers)
 
-    def forward(self, grid: torch.Tensor) -> torch.Tensor:
-        """(B, c_in, nz, ny, nx) -> (B, c_out, ny, nx)."""
-        # (the ONNX exporter takes no memory formats: traced, it is the plain chain)
-        conv_format = torch.contiguous_format if torch.jit.is_tracing() else torch.channels_last_3d
-        x = grid
-        for layer in self.net:
+    def forward(self, vectors: torch.Tensor, coords: torch.Tensor, batch_index: torch.Tensor,
+                batch_size: int) -> torch.Tensor:
+        """vectors (V, c_in) at coords (V, 3) int (iz, iy, ix) of frames batch_index (V,) ->
+        (B, c_out, ny, nx)."""
+        # traced (the ONNX exporter), the plain chain over the dense grid: the tracer would keep
+        # a custom Function's output as a constant, and the exporter takes no memory formats
+        traced = torch.jit.is_tracing() or torch.onnx.is_in_onnx_export()
+        if traced:
+            x = self.net[0](scatter_to_voxel_grid(vectors, coords, batch_index, batch_size, self.shape).contiguous())
+        else:
+            x = scatter_conv3d(vectors, coords, batch_index, batch_size, self.shape, self.net[0].weight)
+        conv_format = torch.contiguous_format if traced else torch.channels_last_3d
+        for layer in self.net[1:]:
             if isinstance(layer, nn.Conv3d):
                 # oneDNN's Conv3d is about 1.6 times faster in channels-last memory on this CPU,
                 # but BatchNorm3d's training statistics there lose accuracy (5e-3 off float64 at
@@ -234,7 +307,8 @@ class Second(nn.Module):
 
 
 class VoxelNet(nn.Module):
-    """VoxelNet over a batch of voxelized frames: stacked VFE -> dense grid -> dense middle -> BackboneHead."""
+    """VoxelNet over a batch of voxelized frames: stacked VFE -> dense middle (its first conv from the
+    voxels, scatter form) -> BackboneHead."""
 
     def __init__(self, cfg: ModelConfig):
         super().__init__()
@@ -243,14 +317,14 @@ class VoxelNet(nn.Module):
         vox = cfg.network.voxel
         self.shape = vox.shape(cfg.grid)
         self.vfe = StackedVFE(vox.vfe_channels)
-        self.middle = DenseMiddle(self.vfe.n_channels, vox.middle_channels, self.shape[0], cfg.network.pfn_channels)
+        self.middle = DenseMiddle(self.vfe.n_channels, vox.middle_channels, self.shape, cfg.network.pfn_channels)
         self.backbone_head = BackboneHead(cfg)
 
     def forward(self, batch: "Batch") -> HeadMaps:
         """As Second.forward."""
         vectors = self.vfe(batch.features, batch.n_points)
-        grid = scatter_to_voxel_grid(vectors, batch.cells, batch.batch_index, batch.batch_size, self.shape)
-        return HeadMaps(*self.backbone_head(self.middle(grid)))
+        bev = self.middle(vectors, batch.cells, batch.batch_index, batch.batch_size)
+        return HeadMaps(*self.backbone_head(bev))
 
 
 def dense_middle_macs(cfg: ModelConfig) -> int:

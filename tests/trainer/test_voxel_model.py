@@ -27,6 +27,7 @@ from agopp.trainer.voxel_model import (  # noqa: E402
     dense_middle_macs,
     middle_depth,
     real_point_mask,
+    scatter_conv3d,
     scatter_to_voxel_grid,
 )
 from agopp.trainer.voxels import VoxelBuffers, voxelize  # noqa: E402
@@ -159,31 +160,95 @@ def test_scatter_to_voxel_grid_places_each_vector():
 @pytest.mark.parametrize("nz, n_stages, depth", [(20, 4, 3), (15, 3, 4), (10, 1, 10), (1, 3, 1)])
 def test_middle_depth_is_what_the_convs_give(nz, n_stages, depth):
     assert middle_depth(nz, n_stages) == depth
-    middle = DenseMiddle(2, (2,) * n_stages, nz, 3).eval()
+    middle = DenseMiddle(2, (2,) * n_stages, (nz, 4, 6), 3).eval()
+    coords = torch.tensor([[0, 0, 0], [nz - 1, 3, 5]], dtype=torch.int32)
     with torch.no_grad():
         assert middle.net[:-3](torch.zeros(1, 2, nz, 2, 2)).shape[2] == depth
-        assert middle(torch.zeros(1, 2, nz, 4, 6)).shape == (1, 3, 4, 6)
+        assert middle(torch.ones(2, 2), coords, torch.zeros(2, dtype=torch.int64), 1).shape == (1, 3, 4, 6)
 
 
-def test_dense_middle_channels_last_convs_match_the_plain_chain():
-    """DenseMiddle runs its convs in channels-last memory: the same maps and gradients, in
-    training mode (batch statistics), as its layers run one after another in contiguous memory,
-    to float32 rounding against a float64 run."""
-    torch.manual_seed(0)
-    middle = DenseMiddle(8, (4, 8, 8), 6, 5).train()
-    grid = torch.relu(torch.randn(2, 8, 6, 10, 7)) * (torch.rand(2, 1, 6, 10, 7) < 0.3)
-    got_in = grid.clone().requires_grad_(True)
-    got = middle(got_in)
-    reference = copy.deepcopy(middle).double()
-    want_in = grid.double().requires_grad_(True)
-    want = reference.net(want_in)[:, :, 0]
-    torch.testing.assert_close(got.double(), want, rtol=1e-4, atol=1e-4)
-    upstream = torch.randn(want.shape, dtype=torch.float64)
-    (got * upstream.float()).sum().backward()
+def random_voxels(generator, batch_size, shape, n, c, dtype=torch.float32):
+    """n distinct voxels a frame (fewer where the grid is smaller) with every corner of each frame's
+    grid among them, so the conv's zero padding drops taps on all sides: (vectors (V, c), coords
+    (V, 3) int32, batch_index (V,) int64), frames interleaved as a batch's voxels need not be."""
+    corners = torch.cartesian_prod(*(torch.tensor([0, s - 1]) for s in shape))
+    sites = []
+    for b in range(batch_size):
+        cells = torch.stack([torch.randint(0, s, (n,), generator=generator) for s in shape], 1)
+        cells = torch.unique(torch.cat([corners, cells]), dim=0)
+        sites.append(torch.cat([torch.full((len(cells), 1), b), cells], 1))
+    sites = torch.cat(sites)
+    sites = sites[torch.randperm(len(sites), generator=generator)]
+    vectors = torch.relu(torch.randn(len(sites), c, generator=generator, dtype=dtype)) + 0.1
+    return vectors, sites[:, 1:].to(torch.int32), sites[:, 0]
+
+
+def test_scatter_conv3d_matches_dense_conv3d():
+    """The first conv of VoxelNet's middle from the voxels alone (scatter form) is conv3d of the
+    dense grid that is zero but at the voxels, padding 1: in float64 the same output and the same
+    gradients of weights and voxel vectors (from a random upstream gradient), with voxels at the
+    grid's corners and faces (zero padding), two frames with cells in common and an empty third."""
+    gen = torch.Generator().manual_seed(0)
+    shape = (5, 6, 7)
+    vectors, coords, batch_index = random_voxels(gen, 2, shape, 15, 5, torch.float64)
+    assert (coords[:, 0] == 0).any() and (coords[:, 2] == shape[2] - 1).any()
+    weight = torch.randn(3, 5, 3, 3, 3, generator=gen, dtype=torch.float64)
+    x = vectors.clone().requires_grad_(True)
+    w = weight.clone().requires_grad_(True)
+    got = scatter_conv3d(x, coords, batch_index, 3, shape, w)
+    assert got.shape == (3, 3, *shape) and got.is_contiguous()
+    # the reference: the dense grid filled voxel by voxel, then torch's conv3d
+    x_d = vectors.clone().requires_grad_(True)
+    w_d = weight.clone().requires_grad_(True)
+    grid = torch.zeros(3, 5, *shape, dtype=torch.float64)
+    for v, (b, (iz, iy, ix)) in enumerate(zip(batch_index.tolist(), coords.tolist())):
+        grid[b, :, iz, iy, ix] = x_d[v]
+    want = torch.nn.functional.conv3d(grid, w_d, padding=1)
+    torch.testing.assert_close(got, want, rtol=0, atol=1e-12)
+    # the empty frame stays zero, and so do the cells of the others out of every voxel's reach
+    assert torch.all(got[2] == 0) and got[:2].abs().min() == 0 < got[:2].abs().max()
+    upstream = torch.randn(want.shape, generator=gen, dtype=torch.float64)
+    (got * upstream).sum().backward()
     (want * upstream).sum().backward()
-    torch.testing.assert_close(got_in.grad.double(), want_in.grad, rtol=1e-4, atol=1e-4)
-    for p, q in zip(middle.parameters(), reference.parameters()):
-        torch.testing.assert_close(p.grad.double(), q.grad, rtol=1e-3, atol=1e-4)
+    torch.testing.assert_close(x.grad, x_d.grad, rtol=0, atol=1e-12)
+    torch.testing.assert_close(w.grad, w_d.grad, rtol=0, atol=1e-12)
+    # no voxels at all: a zero output, zero weight gradient
+    w.grad = None
+    empty = scatter_conv3d(x[:0], coords[:0], batch_index[:0], 1, shape, w)
+    assert empty.shape == (1, 3, *shape) and torch.all(empty == 0)
+    (empty * upstream[:1]).sum().backward()
+    assert torch.all(w.grad == 0)
+
+
+def dense_chain(middle, vectors, coords, batch_index, batch_size):
+    """DenseMiddle as before scatter_conv3d: the dense grid through every layer in turn."""
+    return middle.net(scatter_to_voxel_grid(vectors, coords, batch_index, batch_size, middle.shape))[:, :, 0]
+
+
+def test_dense_middle_matches_the_plain_chain():
+    """DenseMiddle runs its first conv from the voxels and the others in channels-last memory:
+    the same maps and gradients (voxel vectors, every parameter), in training mode (batch
+    statistics), as its layers run one after another over the dense grid in contiguous memory,
+    to float32 rounding against a float64 run, and to 1e-12 in float64."""
+    gen = torch.Generator().manual_seed(0)
+    torch.manual_seed(0)
+    shape = (6, 10, 7)
+    middle = DenseMiddle(8, (4, 8, 8), shape, 5).train()
+    vectors, coords, batch_index = random_voxels(gen, 2, shape, 120, 8)
+    reference = copy.deepcopy(middle).double()
+    want_in = vectors.double().requires_grad_(True)
+    want = dense_chain(reference, want_in, coords, batch_index, 2)
+    upstream = torch.randn(want.shape, generator=gen, dtype=torch.float64)
+    (want * upstream).sum().backward()
+    for dtype, tol, grad_tol in ((torch.float32, 1e-4, 1e-3), (torch.float64, 1e-12, 1e-12)):
+        model = copy.deepcopy(middle).to(dtype)
+        got_in = vectors.to(dtype).clone().requires_grad_(True)
+        got = model(got_in, coords, batch_index, 2)
+        torch.testing.assert_close(got.double(), want, rtol=tol, atol=tol)
+        (got * upstream.to(dtype)).sum().backward()
+        torch.testing.assert_close(got_in.grad.double(), want_in.grad, rtol=tol, atol=tol)
+        for p, q in zip(model.parameters(), reference.parameters()):
+            torch.testing.assert_close(p.grad.double(), q.grad, rtol=grad_tol, atol=tol)
 
 
 def test_dense_middle_macs_count_the_convs():
@@ -224,12 +289,9 @@ def test_whole_model_forward_backward(variant, tiny_config):
     # stage by stage: VFE (V, C), middle (B, pfn_channels, ny, nx), head (B, ., fy, fx)
     vectors = model.vfe(batch.features, batch.n_points)
     assert vectors.shape == (len(batch.n_points), 4 if variant == "second" else 16)
-    if variant == "second":
-        bev = model.middle(vectors, batch.cells, batch.batch_index, 2)
-    else:
-        grid = scatter_to_voxel_grid(vectors, batch.cells, batch.batch_index, 2, model.shape)
-        assert grid.shape == (2, 16, 15, ny, nx)
-        bev = model.middle(grid)
+    if variant == "voxelnet":
+        assert model.shape == model.middle.shape == (15, ny, nx)
+    bev = model.middle(vectors, batch.cells, batch.batch_index, 2)
     assert bev.shape == (2, cfg.network.pfn_channels, ny, nx)
     maps = model(batch)
     fy, fx = cfg.feature_shape
@@ -251,15 +313,45 @@ def test_whole_model_forward_backward(variant, tiny_config):
         torch.testing.assert_close(model(one).cls[0], both.cls[1], atol=1e-5, rtol=1e-5)
 
 
+@pytest.mark.parametrize("mode", ["train", "eval"])
+def test_voxelnet_matches_its_dense_first_conv(mode, tiny_config):
+    """The whole VoxelNet, its first middle conv from the voxels, against the same weights with
+    the dense grid through the plain chain of layers (as before scatter_conv3d): the same maps
+    and, in training mode, the same gradients of every parameter, in float64 to 1e-10."""
+    cfg = voxel_config(tiny_config, "voxelnet", vfe_channels=(8, 16), middle_channels=(8, 8, 16))
+    torch.manual_seed(0)
+    model = build_model(cfg).double()
+    getattr(model, mode)()
+    batch = voxel_batch(cfg, seed=4)
+    batch = dataclasses.replace(batch, features=batch.features.double())
+    reference = copy.deepcopy(model)
+
+    def dense_forward(m):
+        bev = dense_chain(m.middle, m.vfe(batch.features, batch.n_points), batch.cells, batch.batch_index, 2)
+        return m.backbone_head(bev)
+
+    with torch.set_grad_enabled(mode == "train"):
+        got, want = model(batch), dense_forward(reference)
+        for g, w in zip((got.cls, got.box, got.dir), want):
+            torch.testing.assert_close(g, w, rtol=1e-10, atol=1e-10)
+    if mode == "train":
+        upstream = [torch.randn(w.shape, dtype=torch.float64) for w in want]
+        sum((g * u).sum() for g, u in zip((got.cls, got.box, got.dir), upstream)).backward()
+        sum((w * u).sum() for w, u in zip(want, upstream)).backward()
+        for (name, p), q in zip(model.named_parameters(), reference.parameters()):
+            torch.testing.assert_close(p.grad, q.grad, rtol=1e-10, atol=1e-10, msg=name)
+        assert model.middle.net[0].weight.grad.abs().max() > 0
+
+
 def test_default_grid_bird_eye_map_fits_the_backbone():
     """At the shipped grid both middles end on the (64, 120, 80) map the pillar variants' scatter gives."""
     cfg = with_overrides(ModelConfig(), ["network.variant=voxelnet", *SMALL_VOXEL])
     model = VoxelNet(cfg).eval()
     batch = voxel_batch(cfg, n_frames=1)
     with torch.no_grad():
-        grid = scatter_to_voxel_grid(model.vfe(batch.features, batch.n_points), batch.cells, batch.batch_index, 1,
-                                     model.shape)
-        assert grid.shape == (1, 16, 20, 120, 80) and model.middle(grid).shape == (1, 64, 120, 80)
+        vectors = model.vfe(batch.features, batch.n_points)
+        assert model.middle.shape == (20, 120, 80) and vectors.shape[1] == 16
+        assert model.middle(vectors, batch.cells, batch.batch_index, 1).shape == (1, 64, 120, 80)
         assert model(batch).cls.shape == (1, 8, 60, 40)
     second = build_model(with_overrides(cfg, ["network.variant=second"])).eval()
     with torch.no_grad():
