@@ -10,6 +10,7 @@ The rooms below, each importing only from the ones under it:
     post/       decode, NMS, box fusion, the mirror pass, Pothole heights: one postprocess chain
     vehicle/    tree rows and their tracking, the pothole report, drawing them
     sources/    replays, bags, cameras, ROS 2, the mount (file or estimated); from_args.py: a run's
+                source and its frames, --loop, --max-frames, --mount auto
     sinks/      JSONL, KITTI, overlay, record, Rerun, ROS 2, Foxglove: one write(frame, detections,
                 context); run_sinks.py: a run's, opened and closed together
     ros2/       ROS 2 messages and DDS, without ROS installed (ros2_options.py: their options)

@@ -33,7 +33,7 @@ def frames_of(source, loop: bool, max_frames: int | None):
         n_pass += 1
 
 
-def with_auto_mount(frames, n_frames: int, quiet: bool = False):
+def with_auto_mount(frames, n_frames: int):
     """Estimate the mount from the first n_frames of (pass, frame) pairs, print it, and give every
     frame that mount."""
     from .mount_estimate import estimate_mount
