@@ -123,4 +123,4 @@ def test_cli_adds_the_interval_to_the_table_and_the_json(tmp_path, capsys):
     diff = json.loads(out.read_text())["mAP_difference"]
     assert diff["difference"] == diff["low"] == diff["high"] == 0.0 and diff["against"] == str(tmp_path / "pred")
     assert eval_main(args + ["--compare-pred", str(tmp_path / "pred")]) == 2
-    assert "--compare-pred needs --pred DIR and --bootstrap N" in capsys.readouterr().err
+    assert "--compare-pred needs --bootstrap N" in capsys.readouterr().err

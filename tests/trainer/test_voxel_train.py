@@ -73,6 +73,20 @@ def test_train_resume_eval_and_export_refusal(variant, tiny_dataset, tmp_path, c
     preds = predict_split(run / "model.pth", tiny_dataset, "test", progress=False)
     want = score_frames(load_gt_frames(tiny_dataset, [p.frame_id for p in preds], False), preds).to_json_dict()
     assert json.loads((tmp_path / "eval.json").read_text()) == want
+    # --save-pred writes one file a frame (the boxes themselves: test_pred_files.py), and the paired
+    # difference of the model against its own files is 0 on every draw
+    saved = tmp_path / "saved"
+    assert eval_main(["--model", str(run / "model.pth"), "--data", str(tiny_dataset), "--split", "test",
+                      "--save-pred", str(saved), "--bootstrap", "5", "--compare-pred", str(saved),
+                      "--json", str(tmp_path / "paired.json"), "--no-progress"]) == 0
+    assert sorted(f.name for f in saved.iterdir()) == sorted(f"{p.frame_id}.txt" for p in preds)
+    paired = json.loads((tmp_path / "paired.json").read_text())
+    assert paired["mAP"] == want["mAP"]
+    d = paired["mAP_difference"]
+    assert d["difference"] == d["low"] == d["high"] == 0.0 and d["against"] == str(saved)
+    assert eval_main(["--pred", str(saved), "--data", str(tiny_dataset), "--split", "test",
+                      "--save-pred", str(tmp_path / "again"), "--no-progress"]) == 2
+    assert "--save-pred applies to --model only" in capsys.readouterr().err
     capsys.readouterr()
     # agopp-export: one error line, nothing written
     assert export_main([str(run / "model.pth"), "--out", str(tmp_path / "onnx")]) == 2

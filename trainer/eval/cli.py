@@ -44,8 +44,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "architecture, pothole kind, range band; trainer/eval/slices.py), the worst marked (JSON key "
                         "slices)")
     p.add_argument("--compare-pred", type=Path, metavar="DIR2",
-                   help="with --pred and --bootstrap: also the interval of mAP(--pred) - mAP(DIR2) over the same "
+                   help="with --bootstrap: also the interval of mAP(--pred or --model) - mAP(DIR2) over the same "
                         "draws (JSON key mAP_difference)")
+    p.add_argument("--save-pred", type=Path, metavar="DIR",
+                   help="--model: also write its predictions as KITTI prediction files DIR/ID.txt, as agopp-run "
+                        "--kitti-out does (for --compare-pred, and for models the runtime does not run)")
     p.add_argument("--json", metavar="OUT", help="write the figures as JSON to OUT ('-': stdout, table to stderr)")
     p.add_argument("--quiet", "--no-progress", dest="no_progress", action="store_true",
                    help="no progress bars (or progress lines, where stderr is not a terminal)")
@@ -75,9 +78,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         check_ranges(args, EVAL_RANGES)
         if args.bootstrap and args.bootstrap < 2:
             raise AgoppError(f"--bootstrap needs at least 2 draws, got {args.bootstrap}")
-        if args.compare_pred is not None and (args.pred is None or not args.bootstrap):
-            raise AgoppError("--compare-pred needs --pred DIR and --bootstrap N (it compares two prediction folders "
-                             "over the same draws; agopp-run --kitti-out writes a model's)")
+        if args.compare_pred is not None and not args.bootstrap:
+            raise AgoppError("--compare-pred needs --bootstrap N (it compares two models' predictions over the same "
+                             "draws; agopp-run --kitti-out or agopp-eval --model --save-pred writes a model's)")
+        if args.save_pred is not None and args.model is None:
+            raise AgoppError("--save-pred applies to --model only (--pred's files are already written)")
+        if args.save_pred is not None and args.save_pred.exists() and not args.save_pred.is_dir():
+            raise AgoppError(f"--save-pred {args.save_pred}: exists and is not a folder")
         if args.json and args.json != "-":
             check_json_target(args.json)
         if args.model is not None:
@@ -95,6 +102,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             preds = predict_split(args.model, args.data, args.split, post=post, device=args.device,
                                   progress=not args.no_progress)
             gts = load_gt_frames(args.data, [p.frame_id for p in preds], not args.no_progress)
+            if args.save_pred is not None:
+                from .pred_files import write_pred_files
+
+                write_pred_files(args.data, preds, args.save_pred, progress=not args.no_progress)
         else:
             gts, preds = load_split(args.data, args.split, args.pred, progress=not args.no_progress)
         result = score_frames(gts, preds)
@@ -112,7 +123,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             diff = bootstrap_map_difference(gts, preds, other, args.bootstrap, args.bootstrap_seed,
                                             progress=not args.no_progress)
             figures["mAP_difference"] = {**diff.to_json_dict(), "against": str(args.compare_pred)}
-            table += "\n" + diff.format_line() + f" (--pred minus {args.compare_pred})"
+            table += "\n" + diff.format_line() + f" ({'--pred' if args.pred is not None else '--model'} minus " \
+                f"{args.compare_pred})"
         if args.slices:
             by_family = score_slices(args.data, gts, preds)
             figures["slices"] = slices_json(by_family)
