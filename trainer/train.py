@@ -134,10 +134,12 @@ def run_training(data_root: str | Path, run_dir: str | Path, cfg: ModelConfig, t
     init_from: weights of an earlier run of the same model config to start from (a warm
     start: the optimizer, schedule and epoch count start afresh); with init_from.skipped
     (--init-partial) only the tensors that fit, the skipped ones left as initialised.
-    keep_epochs: also write each epoch's weights to RUN/epoch_NNN.pth (for agopp-average).
+    keep_epochs: also write each epoch's weights to RUN/epoch_NNN.pth (for agopp-average); a resumed
+    run whose checkpoint was written with it keeps doing so without being asked again.
     """
     if resume_from is not None and init_from is not None:
         raise AgoppError("a run either resumes its own checkpoint or starts from another's weights, not both")
+    keep_epochs = keep_epochs or bool(resume_from is not None and resume_from.get("keep_epochs"))
     from agopp.runtime.console import progress as progress_bar
 
     data_root, run_dir = Path(data_root), Path(run_dir)
@@ -242,6 +244,8 @@ def run_training(data_root: str | Path, run_dir: str | Path, cfg: ModelConfig, t
             ckpt = checkpoint_dict(model, cfg, tcfg, optimizer, scheduler, state.epoch, state.history, state.best_map)
             if started_from is not None:
                 ckpt["init_from"] = started_from
+            if keep_epochs:
+                ckpt["keep_epochs"] = True
             save_checkpoint(run_dir / "model.pth", ckpt)
             if keep_epochs:
                 save_checkpoint(run_dir / f"epoch_{state.epoch:03d}.pth",

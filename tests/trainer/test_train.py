@@ -157,6 +157,20 @@ def test_keep_epochs_writes_each_epochs_weights_for_averaging(tiny_dataset, tmp_
     k = "backbone_head.conv_cls.weight"
     assert torch.equal(swa[k], ((kept[1]["model"][k].double() + kept[2]["model"][k].double()) / 2).float())
     capsys.readouterr()
+    # a --keep-epochs run cut after epoch 1 and resumed without the flag still writes epoch 2's file,
+    # the same weights as the uncut run's
+    def interrupt(epoch, step, parts):
+        if epoch == 1:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_training(tiny_dataset, tmp_path / "cut", cfg, tcfg, progress=False, on_step=interrupt, keep_epochs=True)
+    assert sorted(f.name for f in (tmp_path / "cut").glob("epoch_*.pth")) == ["epoch_001.pth"]
+    assert main(["--data", str(tiny_dataset), "--out", str(tmp_path / "cut"), "--no-progress", "--resume"]) == 0
+    resumed = torch.load(tmp_path / "cut" / "epoch_002.pth", weights_only=True)
+    assert resumed["epoch"] == 2 and state_equal(resumed["model"], kept[2]["model"])
+    assert read_checkpoint(tmp_path / "plain" / "model.pth").get("keep_epochs") is None
+    capsys.readouterr()
 
 
 def test_init_from_starts_with_the_source_weights_and_a_fresh_schedule(tiny_dataset, tmp_path, capsys):
