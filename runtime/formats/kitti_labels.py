@@ -109,3 +109,12 @@ def label_from_box(
         h=float(h), w=float(w), l=float(l), x=float(x), y=float(y), z=float(z), rotation_y=float(ry),
         score=None if score is None else float(score),
     )
+
+
+def prediction_labels(boxes_vehicle: np.ndarray, types, scores, calib: Calib,
+                      image_size: tuple[int, int]) -> list[Label]:
+    """One frame's predicted boxes (D, 7) vehicle frame, their type names (D,) and scores (D,) -> its
+    KITTI prediction labels (16 fields, the score last): what `agopp-run --kitti-out` and
+    `agopp-eval --save-pred` write."""
+    return [label_from_box(np.asarray(box, dtype=np.float64), str(kind), calib, image_size, score=float(score))
+            for box, kind, score in zip(boxes_vehicle, types, scores)]

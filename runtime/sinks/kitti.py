@@ -5,11 +5,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-
 from ..arrays import DepthFrame, Detections
 from ..formats.kitti import Calib, write_labels
-from ..formats.kitti_labels import label_from_box
+from ..formats.kitti_labels import prediction_labels
 from .context import SinkContext
 
 
@@ -21,9 +19,7 @@ class KittiSink:
     def write(self, frame: DepthFrame, detections: Detections, context: SinkContext) -> Path:
         calib = Calib(frame.intrinsics, frame.mount, frame.depth_scale)
         d, names = detections, context.class_names
-        lines = [label_from_box(np.asarray(b, dtype=np.float64), names[int(l)], calib, frame.image_size,
-                                score=float(s))
-                 for b, l, s in zip(d.boxes, d.labels, d.scores)]
+        lines = prediction_labels(d.boxes, [names[int(l)] for l in d.labels], d.scores, calib, frame.image_size)
         path = self.out_dir / f"{frame.frame_id}.txt"
         write_labels(path, lines)
         return path

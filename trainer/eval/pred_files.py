@@ -9,12 +9,10 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Sequence
 
-import numpy as np
-
 from agopp.runtime.console import progress as progress_lines
 from agopp.runtime.errors import AgoppError
 from agopp.runtime.formats.kitti import read_calib, read_depth_png, write_labels
-from agopp.runtime.formats.kitti_labels import label_from_box
+from agopp.runtime.formats.kitti_labels import prediction_labels
 
 from .score import FrameBoxes
 
@@ -33,6 +31,5 @@ def write_pred_files(root: str | Path, preds: Sequence[FrameBoxes], out_dir: str
             raise AgoppError(f"frame {frame.frame_id}: predictions need scores")
         calib = read_calib(training / "calib" / f"{frame.frame_id}.txt")
         height, width = read_depth_png(training / "depth" / f"{frame.frame_id}.png").shape[:2]
-        labels = [label_from_box(np.asarray(box, np.float64), kind, calib, (width, height), score=float(score))
-                  for box, kind, score in zip(frame.boxes, frame.types, frame.scores)]
-        write_labels(out / f"{frame.frame_id}.txt", labels)
+        write_labels(out / f"{frame.frame_id}.txt",
+                     prediction_labels(frame.boxes, frame.types, frame.scores, calib, (width, height)))
