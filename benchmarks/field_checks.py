@@ -3,6 +3,7 @@ figures issue 21 scores real recordings by, beside the dataset's mAP.
 
     python -m benchmarks.field_checks --data ROOT [--split test] --pred DIR [--jsonl RUN.jsonl]
                                       [--min-score 0.3] [--json OUT]
+    python -m benchmarks.field_checks --data ROOT --split train --write-near-trunk-split NAME
 
 --pred holds the KITTI prediction files of `agopp-run --kitti-out` (scored at --min-score, the
 deployment threshold); --jsonl the same run's JSON lines, for the rows. Per split:
@@ -17,6 +18,9 @@ deployment threshold); --jsonl the same run's JSON lines, for the rows. Per spli
   box is false), and the share of frames with at least one;
 - rows across: of the frames whose simulated rows run more than ACROSS_DEG off the vehicle's axis
   (scene/ID.json), the share where the JSON line still reports rows.
+
+--write-near-trunk-split writes the split's frames that the near-trunk check counts as a new
+ImageSets file instead, to train on more of them (docs/generalization.md).
 """
 
 from __future__ import annotations
@@ -30,8 +34,8 @@ from pathlib import Path
 import numpy as np
 
 from agopp.runtime.errors import AgoppError
-from agopp.runtime.formats.kitti import read_imageset
-from agopp.trainer.eval.score import MAX_X_M, load_split
+from agopp.runtime.formats.kitti import read_imageset, write_imageset
+from agopp.trainer.eval.score import MAX_X_M, load_gt_frame, load_split
 
 from .report import emit_json
 
@@ -49,6 +53,30 @@ def nearest_distances(a_xy: np.ndarray, b_xy: np.ndarray) -> np.ndarray:
     return d.min(axis=1)
 
 
+def scored_trees(gt) -> np.ndarray:
+    """(T, 7) the frame's ground-truth Trees that are scored: rule 2's point count, the 6 m cut."""
+    gt_types = np.array(gt.types, dtype=object)
+    if not len(gt_types):
+        return np.zeros((0, 7))
+    valid = np.ones(len(gt_types), bool) if gt.ignored is None else ~gt.ignored
+    return gt.boxes[(gt_types == "Tree") & valid & (gt.boxes[:, 0] <= MAX_X_M)]
+
+
+def near_trunk_index(trees: np.ndarray) -> int | None:
+    """Index of the scored Tree nearest the camera when its centre is within NEAR_TREE_M (ground plane)."""
+    if not len(trees):
+        return None
+    ranges = np.linalg.norm(trees[:, :2], axis=1)
+    nearest = int(np.argmin(ranges))
+    return nearest if ranges[nearest] <= NEAR_TREE_M else None
+
+
+def near_trunk_frames(root: str | Path, split: str) -> list[str]:
+    """The split's frames that the near-trunk check counts, in split order (e.g. to train on them)."""
+    return [frame_id for frame_id in read_imageset(root, split)
+            if near_trunk_index(scored_trees(load_gt_frame(root, frame_id)[0])) is not None]
+
+
 def field_checks(root: str | Path, split: str, pred_dir: str | Path, min_score: float = 0.3,
                  jsonl: str | Path | None = None) -> dict:
     gts, preds = load_split(root, split, pred_dir, progress=False)
@@ -59,19 +87,15 @@ def field_checks(root: str | Path, split: str, pred_dir: str | Path, min_score: 
         pred_trees = pred.boxes[keep & (types == "Tree")]
         pred_potholes = pred.boxes[keep & (types == "Pothole")]
         gt_types = np.array(gt.types, dtype=object)
-        valid = np.ones(len(gt_types), bool) if gt.ignored is None else ~gt.ignored
-        trees = gt.boxes[(gt_types == "Tree") & valid & (gt.boxes[:, 0] <= MAX_X_M)] if len(gt_types) else \
-            np.zeros((0, 7))
+        trees = scored_trees(gt)
         potholes = gt.boxes[gt_types == "Pothole"] if len(gt_types) else np.zeros((0, 7))
         found = nearest_distances(trees, pred_trees) <= FOUND_WITHIN_M
         n_trees += len(trees)
         n_trees_found += int(found.sum())
-        if len(trees):
-            ranges = np.linalg.norm(trees[:, :2], axis=1)
-            nearest = int(np.argmin(ranges))
-            if ranges[nearest] <= NEAR_TREE_M:
-                n_near += 1
-                n_near_found += int(found[nearest])
+        nearest = near_trunk_index(trees)
+        if nearest is not None:
+            n_near += 1
+            n_near_found += int(found[nearest])
         false = nearest_distances(pred_potholes, potholes) > FALSE_POTHOLE_M
         n_false += int(false.sum())
         n_frames_false += int(false.any())
@@ -121,12 +145,25 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks.field_checks", description=__doc__.split("\n\n")[0])
     p.add_argument("--data", required=True, type=Path)
     p.add_argument("--split", default="test")
-    p.add_argument("--pred", required=True, type=Path, help="agopp-run --kitti-out folder")
+    p.add_argument("--pred", type=Path, help="agopp-run --kitti-out folder (required unless --write-near-trunk-split)")
     p.add_argument("--jsonl", type=Path, help="the same run's --jsonl file (rows)")
     p.add_argument("--min-score", type=float, default=0.3, help="boxes below this are not counted (default 0.3)")
     p.add_argument("--json", help="also write the figures here")
+    p.add_argument("--write-near-trunk-split", metavar="NAME",
+                   help="instead: write the split's near-trunk frames (those the check counts) as ImageSets/NAME.txt")
     args = p.parse_args(argv)
     try:
+        if args.write_near_trunk_split is not None:
+            name = args.write_near_trunk_split
+            if not name or "/" in name or name == args.split:
+                raise AgoppError(f"--write-near-trunk-split needs a new split name, got {name!r}")
+            ids = near_trunk_frames(args.data, args.split)
+            write_imageset(args.data, name, ids)
+            print(f"wrote {Path(args.data) / 'ImageSets' / (name + '.txt')}: {len(ids)} of the "
+                  f"{len(read_imageset(args.data, args.split))} frames of {args.split!r}")
+            return 0
+        if args.pred is None:
+            raise AgoppError("--pred is required (or --write-near-trunk-split)")
         if not (math.isfinite(args.min_score) and 0.0 <= args.min_score <= 1.0):
             raise AgoppError(f"--min-score must be in [0, 1], got {args.min_score}")
         out = field_checks(args.data, args.split, args.pred, args.min_score, args.jsonl)
