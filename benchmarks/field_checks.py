@@ -35,7 +35,7 @@ import numpy as np
 
 from agopp.runtime.errors import AgoppError
 from agopp.runtime.formats.kitti import read_imageset, write_imageset
-from agopp.trainer.eval.score import MAX_X_M, load_gt_frame, load_split
+from agopp.trainer.eval.score import MAX_X_M, load_gt_frames, load_split
 
 from .report import emit_json
 
@@ -71,10 +71,10 @@ def near_trunk_index(trees: np.ndarray) -> int | None:
     return nearest if ranges[nearest] <= NEAR_TREE_M else None
 
 
-def near_trunk_frames(root: str | Path, split: str) -> list[str]:
-    """The split's frames that the near-trunk check counts, in split order (e.g. to train on them)."""
-    return [frame_id for frame_id in read_imageset(root, split)
-            if near_trunk_index(scored_trees(load_gt_frame(root, frame_id)[0])) is not None]
+def near_trunk_frames(root: str | Path, frame_ids: list[str], progress: bool = True) -> list[str]:
+    """Those of frame_ids that the near-trunk check counts, in their order (e.g. to train on them)."""
+    gts = load_gt_frames(root, frame_ids, progress)
+    return [gt.frame_id for gt in gts if near_trunk_index(scored_trees(gt)) is not None]
 
 
 def field_checks(root: str | Path, split: str, pred_dir: str | Path, min_score: float = 0.3,
@@ -157,10 +157,11 @@ def main(argv=None) -> int:
             name = args.write_near_trunk_split
             if not name or "/" in name or name == args.split:
                 raise AgoppError(f"--write-near-trunk-split needs a new split name, got {name!r}")
-            ids = near_trunk_frames(args.data, args.split)
+            split_ids = read_imageset(args.data, args.split)
+            ids = near_trunk_frames(args.data, split_ids)
             write_imageset(args.data, name, ids)
             print(f"wrote {Path(args.data) / 'ImageSets' / (name + '.txt')}: {len(ids)} of the "
-                  f"{len(read_imageset(args.data, args.split))} frames of {args.split!r}")
+                  f"{len(split_ids)} frames of {args.split!r}")
             return 0
         if args.pred is None:
             raise AgoppError("--pred is required (or --write-near-trunk-split)")

@@ -22,7 +22,7 @@ def independent_nearest_tree_m(root: Path, frame_id: str) -> float:
     depth = read_depth_png(root / "training" / "depth" / f"{frame_id}.png")
     pts = backproject_depth(depth, calib.intrinsics, calib.depth_scale, calib.mount).points[:, :3].astype(np.float64)
     m = calib.mount
-    # A maps vehicle axes to rect axes (x forward -> z, y left -> -x, z up -> -y); R_tilt as the calib holds it
+    # A maps vehicle axes to rect axes (x forward -> z, y left -> -x, z up -> -y); C = (0, 0, mount height)
     a = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
     best = math.inf
     for lab in read_labels(root / "training" / "label_2" / f"{frame_id}.txt", allow_score=False):

@@ -50,12 +50,12 @@ from agopp.runtime.formats.kitti import read_imageset
 
 from .checkpoint import checkpoint_dict, read_checkpoint, save_checkpoint, write_log
 from .data import FrameDataset, build_gt_database, collate
-from .eval.score import score_frames
+from .eval.score import load_gt_frames, score_frames
 from .losses import detection_losses
 from .detectors import build_model
 from .options import check_train_options, train_parser
 from .plots import plot_losses
-from .eval.predict import load_gt_frames, predict_dataset
+from .eval.predict import predict_dataset
 from .train_config import RESUMABLE_CHANGES, TrainConfig
 from .init_weights import InitWeights, read_init_weights
 

@@ -17,7 +17,8 @@ torch = pytest.importorskip("torch")
 from agopp.runtime.config import ModelConfig, with_overrides  # noqa: E402
 from agopp.trainer.augment import AugmentConfig  # noqa: E402
 from agopp.trainer.checkpoint import read_model_checkpoint  # noqa: E402
-from agopp.trainer.eval.predict import load_gt_frames, predict_split  # noqa: E402
+from agopp.trainer.eval.predict import predict_split  # noqa: E402
+from agopp.trainer.eval.score import load_gt_frames  # noqa: E402
 from agopp.trainer.train import main, read_checkpoint, run_training  # noqa: E402
 from agopp.trainer.train_config import TrainConfig  # noqa: E402
 from synthetic_scenes import write_dataset  # noqa: E402

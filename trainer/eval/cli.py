@@ -16,7 +16,7 @@ from agopp.runtime.errors import AgoppError
 from agopp.runtime.formats.atomic import write_text_atomic
 from agopp.runtime.model_files import SHIPPED_CHECKPOINT
 
-from .score import load_split, score_frames
+from .score import load_gt_frames, load_split, score_frames
 from .slices import format_slices, score_slices, slices_json
 
 
@@ -91,7 +91,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             # torch only here: the scorer itself stays numpy
             try:
                 from ..checkpoint import read_model_checkpoint
-                from .predict import load_gt_frames, predict_split
+                from .predict import predict_split
             except ModuleNotFoundError as e:
                 if not is_torch_missing(e):
                     raise

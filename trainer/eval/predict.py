@@ -26,7 +26,7 @@ from agopp.runtime.post.pothole_heights import pothole_label
 
 from ..checkpoint import load_model
 from ..data import FrameDataset, collate
-from .score import EvalResult, FrameBoxes, load_gt_frame, score_frames
+from .score import EvalResult, FrameBoxes, load_gt_frames, score_frames
 
 EVAL_SCORE_THRESHOLD = 0.1
 
@@ -90,13 +90,6 @@ def predict_split(checkpoint: str | Path, root: str | Path, split: str, *, post:
     dataset = FrameDataset(root, split, cfg)
     return predict_dataset(model, cfg, dataset, device=device, batch_size=batch_size,
                            score_threshold=score_threshold, progress=progress)
-
-
-def load_gt_frames(root: str | Path, frame_ids: list[str], progress: bool = True) -> list[FrameBoxes]:
-    from agopp.runtime.console import progress as progress_bar
-
-    return [load_gt_frame(root, fid)[0]
-            for fid in progress_bar(frame_ids, desc="loading ground truth", unit="frame", disable=not progress)]
 
 
 def evaluate_checkpoint(checkpoint: str | Path, root: str | Path, split: str, *,

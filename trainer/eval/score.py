@@ -123,6 +123,12 @@ def load_gt_frame(root: str | Path, frame_id: str) -> tuple[FrameBoxes, Calib]:
     return gt, calib
 
 
+def load_gt_frames(root: str | Path, frame_ids: Sequence[str], progress: bool = True) -> list[FrameBoxes]:
+    """load_gt_frame of each frame id, in order (the ground truth alone, rule 2 decided)."""
+    return [load_gt_frame(root, fid)[0]
+            for fid in progress_lines(frame_ids, desc="loading ground truth", unit="frame", disable=not progress)]
+
+
 def load_gt_frame_and_cloud(root: str | Path, frame_id: str) -> tuple[FrameBoxes, Calib, np.ndarray]:
     """load_gt_frame and the cloud (N, 4) it decided rule 2 with (empty when no box is of a
     scored class, as then none was read)."""
