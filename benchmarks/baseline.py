@@ -120,14 +120,25 @@ def numpy_decode(maps, anchors: np.ndarray, cfg: ModelConfig):
     return boxes.astype(np.float32), score[idx].astype(np.float32), label[idx].astype(np.int32)
 
 
-def _bev_iou_cv2(a, b) -> float:
+def _bev_intersection_cv2(a, b) -> float:
     ra = ((float(a[0]), float(a[1])), (float(a[3]), float(a[4])), math.degrees(float(a[6])))
     rb = ((float(b[0]), float(b[1])), (float(b[3]), float(b[4])), math.degrees(float(b[6])))
     kind, pts = cv2.rotatedRectangleIntersection(ra, rb)
     if kind == cv2.INTERSECT_NONE or pts is None:
         return 0.0
-    inter = cv2.contourArea(cv2.convexHull(pts))
+    return float(cv2.contourArea(cv2.convexHull(pts)))
+
+
+def _bev_iou_cv2(a, b) -> float:
+    inter = _bev_intersection_cv2(a, b)
     union = a[3] * a[4] + b[3] * b[4] - inter
+    return float(inter / union) if union > 0 else 0.0
+
+
+def _iou3d_cv2(a, b) -> float:
+    overlap = max(0.0, min(a[2] + a[5] / 2, b[2] + b[5] / 2) - max(a[2] - a[5] / 2, b[2] - b[5] / 2))
+    inter = _bev_intersection_cv2(a, b) * overlap
+    union = a[3] * a[4] * a[5] + b[3] * b[4] * b[5] - inter
     return float(inter / union) if union > 0 else 0.0
 
 
@@ -144,11 +155,13 @@ def plain_nms(boxes, scores, labels, cfg: ModelConfig) -> np.ndarray:
     return np.array(keep, np.int64)
 
 
-def numpy_fuse_boxes(boxes, scores, labels, keep, cfg: ModelConfig) -> np.ndarray:
+def numpy_fuse_boxes(boxes, scores, labels, keep, cfg: ModelConfig) -> tuple[np.ndarray, np.ndarray]:
     """runtime.post.box_fusion in numpy: per kept box, the score-weighted mean of the members
-    (same class, BEV IoU by OpenCV above post.box_fusion_iou), headings folded, sides swapped."""
+    (same class, BEV IoU by OpenCV above post.box_fusion_iou), headings folded, sides swapped, and
+    the members' score-weighted mean 3D IoU with it (the agreement). -> (boxes, agreement)."""
     b = np.asarray(boxes, np.float64)
     out = b[keep].copy()
+    agreement = np.ones(len(keep))
     for r, k in enumerate(keep):
         reach = np.hypot(b[:, 3], b[:, 4]) / 2 + math.hypot(b[k, 3], b[k, 4]) / 2
         near = np.flatnonzero((labels == labels[k]) & (np.hypot(b[:, 0] - b[k, 0], b[:, 1] - b[k, 1]) <= reach))
@@ -161,7 +174,8 @@ def numpy_fuse_boxes(boxes, scores, labels, keep, cfg: ModelConfig) -> np.ndarra
         if w.sum() > 0:
             out[r, :6] = (w[:, None] * members[:, :6]).sum(0) / w.sum()
             out[r, 6] = (b[k, 6] + (w * d).sum() / w.sum() + math.pi) % (2 * math.pi) - math.pi
-    return out.astype(np.float32)
+            agreement[r] = sum(wj * _iou3d_cv2(out[r], b[j]) for wj, j in zip(w, m)) / w.sum()
+    return out.astype(np.float32), agreement
 
 
 def numpy_pothole_heights(boxes: np.ndarray, labels: np.ndarray, points: np.ndarray, pothole_label: int,
@@ -253,9 +267,13 @@ class BaselineDetector:
         lap("decode")
         keep = plain_nms(boxes, scores, labels, self.config)
         lap("nms")
-        fused = numpy_fuse_boxes(boxes, scores, labels, keep, self.config) if self.config.post.box_fusion \
-            else boxes[keep]
-        boxes, scores, labels = fused, scores[keep], labels[keep]
+        if self.config.post.box_fusion:
+            fused, agreement = numpy_fuse_boxes(boxes, scores, labels, keep, self.config)
+            kept_scores = scores[keep] * agreement ** self.config.post.fusion_agreement_exponent
+        else:
+            fused, kept_scores = boxes[keep], scores[keep]
+        order = np.argsort(-kept_scores, kind="stable")
+        boxes, scores, labels = fused[order], kept_scores[order].astype(np.float32), labels[keep][order]
         lap("box_fusion")
         if self.config.post.pothole_heights_from_points:
             boxes = numpy_pothole_heights(boxes, labels, points, pothole_label(self.config.classes), self.config)

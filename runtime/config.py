@@ -193,6 +193,9 @@ class PostprocessConfig:
     # this BEV IoU with it, itself included (runtime/post/box_fusion.py)
     box_fusion: bool = True
     box_fusion_iou: float = 0.5
+    # With box fusion, each kept box's score times (the score-weighted mean 3D IoU of its cluster's
+    # members with the fused box) ** this: tight boxes rank above loose ones (box_fusion.py); 0: off
+    fusion_agreement_exponent: float = 1.0
     # A second network pass over the cloud mirrored left-right, joined before NMS (runtime/post/mirror_pass.py)
     mirror_pass: bool = False
     # Pothole z and dz measured in the cloud around and inside the box (runtime/post/pothole_heights.py)
@@ -208,7 +211,8 @@ class PostprocessConfig:
     # Added after format 1 files were written: a file without them means their default.
     ADDED_AFTER_FORMAT_1: typing.ClassVar[tuple[str, ...]] = (
         "box_fusion", "box_fusion_iou", "mirror_pass", "pothole_heights_from_points", "pothole_rim_ring",
-        "pothole_rim_percentile", "pothole_min_depression_m", "pothole_depression_noise_factor")
+        "pothole_rim_percentile", "pothole_min_depression_m", "pothole_depression_noise_factor",
+        "fusion_agreement_exponent")
 
     def validate(self) -> "PostprocessConfig":
         if not 0.0 <= self.box_fusion_iou < 1.0:
@@ -217,7 +221,7 @@ class PostprocessConfig:
             raise AgoppError(f"post.pothole_rim_ring must be > 1 (a ring outside the box), got {self.pothole_rim_ring}")
         if not 0.0 <= self.pothole_rim_percentile <= 100.0:
             raise AgoppError(f"post.pothole_rim_percentile must be in [0, 100], got {self.pothole_rim_percentile}")
-        for name in ("pothole_min_depression_m", "pothole_depression_noise_factor"):
+        for name in ("pothole_min_depression_m", "pothole_depression_noise_factor", "fusion_agreement_exponent"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise AgoppError(f"post.{name} must be a finite number >= 0, got {value}")

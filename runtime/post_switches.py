@@ -1,6 +1,6 @@
 """The post-processing switches agopp-run and agopp-eval --model share (--score-threshold,
---raw-heights, --no-box-fusion, --no-pothole-gate, --mirror-pass): their argparse flags and the
-PostprocessConfig they make."""
+--raw-heights, --no-box-fusion, --no-fusion-agreement, --no-pothole-gate, --mirror-pass): their
+argparse flags and the PostprocessConfig they make."""
 
 from __future__ import annotations
 
@@ -11,11 +11,11 @@ from .config import PostprocessConfig
 
 def post_from_flags(post: PostprocessConfig, *, score_threshold: float | None = None, raw_heights: bool = False,
                     no_box_fusion: bool = False, mirror_pass: bool | None = None,
-                    no_pothole_gate: bool = False) -> PostprocessConfig:
+                    no_pothole_gate: bool = False, no_fusion_agreement: bool = False) -> PostprocessConfig:
     """A model's post-processing with the command-line switches that agopp-run and agopp-eval share,
     built once by the CLI and passed down whole: --score-threshold (None: the model's),
     --raw-heights, --no-box-fusion, --mirror-pass / --no-mirror-pass (None: the model's),
-    --no-pothole-gate."""
+    --no-pothole-gate, --no-fusion-agreement."""
     changes: dict = {}
     if score_threshold is not None:
         changes["score_threshold"] = float(score_threshold)
@@ -23,6 +23,8 @@ def post_from_flags(post: PostprocessConfig, *, score_threshold: float | None = 
         changes["pothole_heights_from_points"] = False
     if no_box_fusion:
         changes["box_fusion"] = False
+    if no_fusion_agreement:
+        changes["fusion_agreement_exponent"] = 0.0
     if mirror_pass is not None:
         changes["mirror_pass"] = bool(mirror_pass)
     if no_pothole_gate:
@@ -34,6 +36,8 @@ def post_from_flags(post: PostprocessConfig, *, score_threshold: float | None = 
 POST_SWITCHES = (
     ("--raw-heights", "keep the network's pothole z and depth (skip measuring them in the cloud)"),
     ("--no-box-fusion", "keep the boxes NMS kept (skip fusing each with the candidates it suppressed)"),
+    ("--no-fusion-agreement", "keep each fused box's score as it is (skip scaling it by how well the candidates "
+     "fused into the box agree with it)"),
     ("--no-pothole-gate", "keep Pothole boxes with no depression under them in the cloud (skip the depression gate)"),
 )
 
@@ -61,4 +65,4 @@ def post_from_args(post: PostprocessConfig, args, score_threshold: float | None 
     """post_from_flags with the switches of add_post_switches as parsed."""
     return post_from_flags(post, score_threshold=score_threshold, raw_heights=args.raw_heights,
                            no_box_fusion=args.no_box_fusion, mirror_pass=args.mirror_pass,
-                           no_pothole_gate=args.no_pothole_gate)
+                           no_pothole_gate=args.no_pothole_gate, no_fusion_agreement=args.no_fusion_agreement)

@@ -8,8 +8,9 @@ heading about +z, counter-clockwise seen from above (as `geometry.box_corners`).
     BEV IoU = area(A ∩ B) / (area A + area B - area(A ∩ B))
     3D IoU  = area(A ∩ B) * vertical overlap / (vol A + vol B - that)
 
-A zero union gives 0. Everything is float64 inside. `pairwise_setup`, `is_apart` and `pair_iou` (with
-SIGN_X, SIGN_Y) are the njit building blocks the NMS, box-fusion and mirror-pass kernels compile in.
+A zero union gives 0. Everything is float64 inside. `pairwise_setup`, `is_apart`, `pair_iou` and
+`corner_offsets` (with SIGN_X, SIGN_Y) are the njit building blocks the NMS, box-fusion and
+mirror-pass kernels compile in.
 """
 
 from __future__ import annotations
@@ -51,7 +52,7 @@ def check_boxes(boxes: np.ndarray, name: str = "boxes") -> np.ndarray:
 
 
 @njit(cache=True)
-def _corner_offsets_kernel(boxes, sign_x, sign_y, out):
+def corner_offsets(boxes, sign_x, sign_y, out):
     """(N, 7) float64 boxes -> out (N, 4, 2): BEV corners relative to the box centre.
 
     Kept relative so that pairs are clipped in a frame centred near them: at x ~ 100 m the
@@ -79,7 +80,7 @@ def pairwise_setup(boxes, sign_x, sign_y):
     """What a kernel comparing boxes among themselves needs for `is_apart` and `pair_iou`:
     (corner offsets (N, 4, 2), circumradii (N,), two clipping buffers)."""
     off = np.empty((boxes.shape[0], 4, 2))
-    _corner_offsets_kernel(boxes, sign_x, sign_y, off)
+    corner_offsets(boxes, sign_x, sign_y, off)
     radius = np.empty(boxes.shape[0])
     _half_diagonals_kernel(boxes, radius)
     return off, radius, np.empty((_MAX_POLY, 2)), np.empty((_MAX_POLY, 2))
@@ -100,7 +101,7 @@ def _bev_intersection(a, i, off_a, b, j, off_b, buf_in, buf_out):
     """Area of the BEV intersection of two boxes, float64 >= 0.
 
     Box a[i] against box b[j]: a, b (N, 7) float64; off_a, off_b (N, 4, 2) their corner
-    offsets from `_corner_offsets_kernel`; buf_in, buf_out: (_MAX_POLY, 2) float64 scratch.
+    offsets from `corner_offsets`; buf_in, buf_out: (_MAX_POLY, 2) float64 scratch.
     Rows go by index rather than as views, which would cost more than the clipping.
     Sutherland-Hodgman clips A, in a frame at A's centre, by the left half-plane of each
     edge of B (counter-clockwise, so the inside), then the shoelace formula gives the area.
@@ -186,8 +187,8 @@ def _iou_matrix_kernel(a, b, sign_x, sign_y, mode, out):
     1: BEV IoU, 2: 3D IoU."""
     off_a = np.empty((a.shape[0], 4, 2))
     off_b = np.empty((b.shape[0], 4, 2))
-    _corner_offsets_kernel(a, sign_x, sign_y, off_a)
-    _corner_offsets_kernel(b, sign_x, sign_y, off_b)
+    corner_offsets(a, sign_x, sign_y, off_a)
+    corner_offsets(b, sign_x, sign_y, off_b)
     radius_a = np.empty(a.shape[0])
     radius_b = np.empty(b.shape[0])
     _half_diagonals_kernel(a, radius_a)
@@ -209,7 +210,7 @@ def bev_corners(boxes: np.ndarray) -> np.ndarray:
     from above from (+dx/2, +dy/2): the bottom face of `geometry.box_corners`."""
     b = check_boxes(boxes)
     off = np.empty((len(b), 4, 2))
-    _corner_offsets_kernel(b, SIGN_X, SIGN_Y, off)
+    corner_offsets(b, SIGN_X, SIGN_Y, off)
     return off + b[:, None, 0:2]
 
 

@@ -255,7 +255,7 @@ class Detector:
                       self._around)
         if self.mirror_pass:
             kept_boxes_and_scores(boxes, np.array([0.9, 0.8], np.float32), np.zeros(2, np.int32), np.arange(2),
-                                  np.zeros(1, np.int64), 0.5, self.post.box_fusion)
+                                  np.zeros(1, np.int64), 0.5, self.post.box_fusion, self.post.fusion_agreement_exponent)
         self.timer.reset()
 
 

@@ -24,7 +24,7 @@ from ..arrays import Candidates
 from ..errors import AgoppError
 from ..geometry.frames import wrap_angle
 from ..geometry.iou import SIGN_X, SIGN_Y, pairwise_setup
-from .box_fusion import add_member, check_clusters, check_fusion_weights, is_member, write_fused
+from .box_fusion import add_member, agreement_with_fused, check_clusters, check_fusion_weights, is_member, write_fused
 from .nms import check_candidates
 
 N_PASSES = 2
@@ -63,26 +63,33 @@ def join_passes(first: Candidates, mirrored: Candidates) -> tuple[np.ndarray, np
 
 @njit(cache=True)
 def _fuse_and_mean_pass_scores_kernel(boxes, scores, labels, pass_index, keep, iou_threshold, n_passes, sign_x,
-                                      sign_y, out_boxes, out_scores):
-    """For each kept box: the fused box (box_fusion's sums) and the mean over the passes of the best
-    member score, from one loop over its cluster's members."""
+                                      sign_y, out_boxes, out_scores, out_agreement):
+    """For each kept box: the fused box (box_fusion's sums), the mean over the passes of the best
+    member score, and the members' agreement with the fused box, from one loop over its cluster."""
     off, radius, buf_in, buf_out = pairwise_setup(boxes, sign_x, sign_y)
     best = np.empty(n_passes)
     acc = np.empty(7)
+    members = np.empty(boxes.shape[0], np.int64)
+    fused_off = np.empty((1, 4, 2))
     for r in range(keep.shape[0]):
         k = keep[r]
         best[:] = 0.0
         acc[:] = 0.0
         w_sum = 0.0
+        n_members = 0
         for j in range(boxes.shape[0]):
             if not is_member(boxes, labels, k, j, iou_threshold, off, radius, buf_in, buf_out):
                 continue
             w_sum += add_member(acc, boxes, j, scores[j], boxes[k, 6])
+            members[n_members] = j
+            n_members += 1
             p = pass_index[j]
             if scores[j] > best[p]:
                 best[p] = scores[j]
         write_fused(acc, w_sum, boxes, k, out_boxes, r)
         out_scores[r] = best.sum() / n_passes
+        out_agreement[r] = agreement_with_fused(out_boxes, r, boxes, scores, members, n_members, off, sign_x,
+                                                sign_y, fused_off, buf_in, buf_out)
 
 
 def _checked_passes(boxes, scores, labels, pass_index, keep, iou_threshold, n_passes):
@@ -103,25 +110,26 @@ def mean_pass_scores(boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray, 
     boxes (K, 7), scores (K,), labels (K,), pass_index (K,) in [0, n_passes), keep (D,) -> (D,) float32."""
     b, passes = _checked_passes(boxes, scores, labels, pass_index, keep, iou_threshold, n_passes)
     out_scores = np.empty(len(keep), np.float64)
-    # the one cluster loop; the fused boxes it also writes are not wanted here
+    # the one cluster loop; the fused boxes and agreement it also writes are not wanted here
     _fuse_and_mean_pass_scores_kernel(b, scores.astype(np.float64), labels.astype(np.int64), passes,
                                       keep.astype(np.int64), float(iou_threshold), int(n_passes), SIGN_X, SIGN_Y,
-                                      np.empty((len(keep), 7)), out_scores)
+                                      np.empty((len(keep), 7)), out_scores, np.empty(len(keep)))
     return out_scores.astype(np.float32)
 
 
 def fused_boxes_and_mean_pass_scores(boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray,
                                      pass_index: np.ndarray, keep: np.ndarray, iou_threshold: float,
-                                     n_passes: int = N_PASSES) -> tuple[np.ndarray, np.ndarray]:
-    """(box_fusion.fuse_suppressed(...), mean_pass_scores(...)) of the same arguments, from one loop
-    over the kept boxes' clusters: both take the same members, so their IoUs are computed once.
-    -> ((D, 7) float32 fused boxes, (D,) float32 scores)."""
+                                     n_passes: int = N_PASSES) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(box_fusion.fused_boxes_and_agreement(...), mean_pass_scores(...)) of the same arguments, from
+    one loop over the kept boxes' clusters: both take the same members, so their IoUs are computed
+    once. -> ((D, 7) float32 fused boxes, (D,) float32 scores, (D,) float32 agreement)."""
     b, passes = _checked_passes(boxes, scores, labels, pass_index, keep, iou_threshold, n_passes)
     check_fusion_weights(scores)
     out_boxes = np.empty((len(keep), 7))
     out_scores = np.empty(len(keep), np.float64)
+    out_agreement = np.empty(len(keep), np.float64)
     if len(keep):
         _fuse_and_mean_pass_scores_kernel(b, scores.astype(np.float64), labels.astype(np.int64), passes,
                                           keep.astype(np.int64), float(iou_threshold), int(n_passes), SIGN_X,
-                                          SIGN_Y, out_boxes, out_scores)
-    return out_boxes.astype(np.float32), out_scores.astype(np.float32)
+                                          SIGN_Y, out_boxes, out_scores, out_agreement)
+    return out_boxes.astype(np.float32), out_scores.astype(np.float32), out_agreement.astype(np.float32)

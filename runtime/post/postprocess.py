@@ -5,7 +5,8 @@ the vehicle post-processes it.
 
     candidates (first pass) [+ mirrored pass's]  -> join_passes (mirror_pass.py)
         -> rotated_nms (nms.py)                   timed as "nms"
-        -> kept_boxes_and_scores                  timed as "box_fusion"
+        -> kept_boxes_and_scores                  timed as "box_fusion"; with box fusion each score
+                                                  is scaled by its cluster's agreement (box_fusion.py)
         -> pothole_heights_from_points            timed as "pothole_heights"
         -> gate_potholes (pothole_gate.py)        timed as "pothole_heights" too: the cloud's
                                                   measurement of the hole; drops Pothole boxes
@@ -26,7 +27,7 @@ from ..arrays import Candidates, Detections, HeadMaps
 from ..config import PostprocessConfig
 from ..errors import AgoppError
 from ..timing import StageTimer
-from .box_fusion import fuse_suppressed
+from .box_fusion import fused_boxes_and_agreement
 from .decode import decode
 from .mirror_pass import fused_boxes_and_mean_pass_scores, join_passes, mean_pass_scores
 from .nms import rotated_nms
@@ -35,15 +36,24 @@ from .pothole_heights import pothole_heights_from_points
 
 
 def kept_boxes_and_scores(boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray, pass_index: np.ndarray | None,
-                          keep: np.ndarray, fusion_iou: float, fuse: bool) -> tuple[np.ndarray, np.ndarray]:
+                          keep: np.ndarray, fusion_iou: float, fuse: bool,
+                          agreement_exponent: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """What follows NMS: the kept boxes (fused with the candidates they suppressed when `fuse`) and
     their scores (the mean of the passes' best when two passes were joined, pass_index not None;
-    NMS's otherwise)."""
-    if fuse and pass_index is not None:
-        return fused_boxes_and_mean_pass_scores(boxes, scores, labels, pass_index, keep, fusion_iou)
-    kept = fuse_suppressed(boxes, scores, labels, keep, fusion_iou) if fuse else boxes[keep]
-    kept_scores = scores[keep] if pass_index is None else \
-        mean_pass_scores(boxes, scores, labels, pass_index, keep, fusion_iou)
+    NMS's otherwise), each times its cluster's agreement ** agreement_exponent when `fuse` (0: as
+    they are)."""
+    if not fuse:
+        kept_scores = scores[keep] if pass_index is None else \
+            mean_pass_scores(boxes, scores, labels, pass_index, keep, fusion_iou)
+        return boxes[keep], kept_scores
+    if pass_index is not None:
+        kept, kept_scores, agreement = fused_boxes_and_mean_pass_scores(boxes, scores, labels, pass_index, keep,
+                                                                        fusion_iou)
+    else:
+        kept, agreement = fused_boxes_and_agreement(boxes, scores, labels, keep, fusion_iou)
+        kept_scores = scores[keep]
+    if agreement_exponent > 0.0:
+        kept_scores = (kept_scores * agreement ** np.float32(agreement_exponent)).astype(np.float32)
     return kept, kept_scores
 
 
@@ -67,7 +77,7 @@ def postprocess(first: Candidates, mirrored: Candidates | None, post: Postproces
         keep = rotated_nms(boxes, scores, labels, post.nms_iou, len(boxes), post.max_detections)
     with t("box_fusion"):
         kept, kept_scores = kept_boxes_and_scores(boxes, scores, labels, pass_index, keep, post.box_fusion_iou,
-                                                  post.box_fusion)
+                                                  post.box_fusion, post.fusion_agreement_exponent)
     # keep is an index array, so these are copies out of the decode buffers
     kept_labels = labels[keep]
     with t("pothole_heights"):
@@ -83,7 +93,9 @@ def postprocess(first: Candidates, mirrored: Candidates | None, post: Postproces
             gate = gate_potholes(points, kept, is_pothole, RING_R, DEPRESSION_PERCENTILE,
                                  post.pothole_min_depression_m, post.pothole_depression_noise_factor, around)
             kept, kept_scores, kept_labels = kept[gate.is_kept], kept_scores[gate.is_kept], kept_labels[gate.is_kept]
-    return Detections(np.ascontiguousarray(kept, np.float32), kept_labels, kept_scores)
+    # NMS's order is the candidates' scores; the passes' mean and the agreement change the scores
+    order = np.argsort(-kept_scores, kind="stable")
+    return Detections(np.ascontiguousarray(kept[order], np.float32), kept_labels[order], kept_scores[order])
 
 
 def detections_from_head_maps(head_maps: HeadMaps, anchors: np.ndarray, post: PostprocessConfig,

@@ -43,3 +43,18 @@ def fuse_suppressed(boxes, scores, labels, keep, iou_threshold):
         h = (h + math.pi) % (2 * math.pi) - math.pi
         out.append([a / total for a in acc] + [h])
     return out
+
+
+def agreement(boxes, scores, labels, keep, iou_threshold, fused):
+    """For each kept box: the score-weighted mean shapely 3D IoU of its cluster's members (the
+    candidates fuse_suppressed averages) with its fused box, 1 when their scores sum to 0."""
+    bev = ref_iou.bev_iou_matrix(boxes, boxes)
+    out = []
+    for r, k in enumerate(keep):
+        k = int(k)
+        members = [j for j in range(len(boxes))
+                   if int(labels[j]) == int(labels[k]) and (j == k or bev[k, j] > iou_threshold)]
+        iou = ref_iou.iou3d_matrix([fused[r]], [boxes[j] for j in members])[0]
+        w = [float(scores[j]) for j in members]
+        out.append(sum(a * b for a, b in zip(w, iou)) / sum(w) if sum(w) > 0 else 1.0)
+    return out

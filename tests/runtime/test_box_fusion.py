@@ -1,6 +1,6 @@
 """Box fusion against its plain twin (tests/reference/box_fusion.py, shapely IoU) and the
 baseline's numpy version, and hand cases: exact weighted means, a member a quarter or a half
-turn off, what is never fused, bad input."""
+turn off, what is never fused, bad input; the clusters' agreement against the twin and by hand."""
 
 import math
 
@@ -10,7 +10,7 @@ import pytest
 from benchmarks.baseline import numpy_fuse_boxes
 from agopp.runtime.config import ModelConfig, PostprocessConfig
 from agopp.runtime.errors import AgoppError
-from agopp.runtime.post.box_fusion import fuse_suppressed
+from agopp.runtime.post.box_fusion import fuse_suppressed, fused_boxes_and_agreement
 from agopp.runtime.post.nms import rotated_nms
 from reference import box_fusion as ref_fusion
 
@@ -53,14 +53,54 @@ def test_matches_the_reference(seed):
 
 
 @pytest.mark.parametrize("seed", range(3))
+def test_agreement_matches_the_reference(seed):
+    rng = np.random.default_rng(50 + seed)
+    boxes, labels = candidate_clusters(rng, 10, 6)
+    scores = rng.uniform(0.05, 1.0, len(boxes)).astype(np.float32)
+    keep = rotated_nms(boxes, scores, labels, 0.2, 1000, 64)
+    for threshold in (0.0, 0.3, 0.5, 0.8):
+        fused, agreement = fused_boxes_and_agreement(boxes, scores, labels, keep, threshold)
+        np.testing.assert_array_equal(fused, fuse_suppressed(boxes, scores, labels, keep, threshold))
+        want = ref_fusion.agreement(boxes, scores, labels, keep, threshold, fused.astype(np.float64))
+        assert agreement.dtype == np.float32 and agreement.shape == (len(keep),)
+        np.testing.assert_allclose(agreement, want, atol=1e-5, err_msg=f"threshold {threshold}")
+        assert (agreement > 0).all() and (agreement <= 1).all()
+    assert (agreement < 0.99).sum() > 3, "the scenes must have clusters that spread"
+
+
+def test_agreement_by_hand():
+    # two 2 m cubes 1 m apart in x, equal scores: BEV IoU 2 / 6 = 1/3, so members above 0.3; the
+    # fused cube is half way, and each overlaps it 1.5 x 2 x 2 = 6 of a 16 - 6 union: 0.6
+    boxes = np.array([[0.0, 0.0, 0.0, 2.0, 2.0, 2.0, 0.0], [1.0, 0.0, 0.0, 2.0, 2.0, 2.0, 0.0]], np.float32)
+    scores = np.array([0.5, 0.5], np.float32)
+    fused, agreement = fused_boxes_and_agreement(boxes, scores, np.zeros(2, np.int32), np.array([0]), 0.3)
+    np.testing.assert_allclose(fused[0], [0.5, 0, 0, 2, 2, 2, 0], atol=1e-6)
+    np.testing.assert_allclose(agreement, [0.6], atol=1e-6)
+    # the same pair above 0.5: no member but itself, which is its fused box
+    _, agreement = fused_boxes_and_agreement(boxes, scores, np.zeros(2, np.int32), np.array([0]), 0.5)
+    np.testing.assert_allclose(agreement, [1.0], atol=1e-6)
+    # weights 3:1, the fused cube at x 0.25: IoUs 7/9 (x overlap 1.75) and 5/11 (1.25) -> (3*7/9 + 5/11) / 4
+    scores = np.array([0.6, 0.2], np.float32)
+    _, agreement = fused_boxes_and_agreement(boxes, scores, np.zeros(2, np.int32), np.array([0]), 0.3)
+    np.testing.assert_allclose(agreement, [(3 * 7 / 9 + 5 / 11) / 4], atol=1e-6)
+    # every member of score 0: nothing to weigh, the kept box stands and agrees with itself
+    fused, agreement = fused_boxes_and_agreement(boxes, np.zeros(2, np.float32), np.zeros(2, np.int32),
+                                                 np.array([0]), 0.3)
+    np.testing.assert_array_equal(fused[0], boxes[0])
+    np.testing.assert_allclose(agreement, [1.0])
+
+
+@pytest.mark.parametrize("seed", range(3))
 def test_baseline_numpy_twin_agrees(seed):
     rng = np.random.default_rng(100 + seed)
     boxes, labels = candidate_clusters(rng, 10, 6)
     scores = rng.uniform(0.05, 1.0, len(boxes)).astype(np.float32)
     keep = rotated_nms(boxes, scores, labels, 0.2, 1000, 64)
     cfg = ModelConfig(post=PostprocessConfig(box_fusion_iou=0.5))
-    np.testing.assert_allclose(numpy_fuse_boxes(boxes, scores, labels, keep, cfg),
-                               fuse_suppressed(boxes, scores, labels, keep, 0.5), atol=2e-5)
+    twin_boxes, twin_agreement = numpy_fuse_boxes(boxes, scores, labels, keep, cfg)
+    fused, agreement = fused_boxes_and_agreement(boxes, scores, labels, keep, 0.5)
+    np.testing.assert_allclose(twin_boxes, fused, atol=2e-5)
+    np.testing.assert_allclose(twin_agreement, agreement, atol=1e-4)
 
 
 def test_a_lone_box_stands():

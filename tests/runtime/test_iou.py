@@ -241,9 +241,12 @@ def test_bev_corners_are_box_corners_bottom_face_counter_clockwise(rng):
 finite = dict(allow_nan=False, allow_infinity=False)
 # sizes 0 or from 1 mm: a subnormal size has a half that rounds to 0
 size = st.one_of(st.just(0.0), st.floats(1e-3, 3, **finite))
+# positions without subnormals: GEOS (the reference) raises a TopologyException on two zero-area
+# boxes 2e-313 m apart, a case of its overlay, not of this project's geometry
+place = dict(finite, allow_subnormal=False)
 box_strategy = st.tuples(
-    st.floats(-3, 3, **finite), st.floats(-3, 3, **finite), st.floats(-1, 1, **finite),
-    size, size, size, st.floats(-4, 4, **finite),
+    st.floats(-3, 3, **place), st.floats(-3, 3, **place), st.floats(-1, 1, **place),
+    size, size, size, st.floats(-4, 4, **place),
 )
 
 

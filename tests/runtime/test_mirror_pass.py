@@ -142,16 +142,18 @@ def test_one_loop_fusion_and_pass_scores_match_the_references(seed):
     boxes, scores, labels, passes, keep = joined_clusters(np.random.default_rng(100 + seed), 10, 6,
                                                           quarter_turn_share=0.3)
     for threshold in (0.0, 0.3, 0.5, 0.8):
-        fused, mean = fused_boxes_and_mean_pass_scores(boxes, scores, labels, passes, keep, threshold)
-        assert fused.dtype == mean.dtype == np.float32 and fused.shape == (len(keep), 7)
+        fused, mean, agreement = fused_boxes_and_mean_pass_scores(boxes, scores, labels, passes, keep, threshold)
+        assert fused.dtype == mean.dtype == agreement.dtype == np.float32 and fused.shape == (len(keep), 7)
         np.testing.assert_allclose(fused, np.array(ref_fusion.fuse_suppressed(boxes, scores, labels, keep, threshold)),
                                    atol=2e-5)
         np.testing.assert_allclose(mean, reference_mean_pass_scores(boxes.astype(np.float64), scores, labels, passes,
                                                                     keep, threshold), rtol=1e-6)
+        np.testing.assert_allclose(agreement, ref_fusion.agreement(boxes, scores, labels, keep, threshold,
+                                                                   fused.astype(np.float64)), atol=1e-5)
     with pytest.raises(AgoppError, match="not a finite score >= 0"):
         fused_boxes_and_mean_pass_scores(boxes, -scores, labels, passes, keep, 0.5)
     empty = fused_boxes_and_mean_pass_scores(boxes, scores, labels, passes, np.zeros(0, np.int64), 0.5)
-    assert empty[0].shape == (0, 7) and empty[1].shape == (0,)
+    assert empty[0].shape == (0, 7) and empty[1].shape == empty[2].shape == (0,)
 
 
 def test_mean_pass_scores_refuses_bad_input():

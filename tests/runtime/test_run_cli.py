@@ -96,10 +96,11 @@ def test_pixel_stride_forces_the_back_projection_stride(dataset, model_dir, tmp_
     assert "--pixel-stride must be >= 1" in capsys.readouterr().err
 
 
-def stage_off_and_on(dataset, model_dir, tmp_path, flag, **stage_off):
+def stage_off_and_on(dataset, model_dir, tmp_path, flag, on_changes=None, **stage_off):
     """The first test frame through `agopp-run ... flag --no-pothole-gate --jsonl`, checked against a
     Detector built with stage_off, then (stage off, stage on) Detections of that frame, both without
-    the depression gate (which drops boxes: tested on its own below)."""
+    the depression gate (which drops boxes: tested on its own below), the second also with
+    on_changes."""
     from agopp.runtime.pipeline.detector import Detector
     from agopp.runtime.pipeline.sessions import read_model_config
     from agopp.runtime.sources.replay import open_replay
@@ -111,7 +112,7 @@ def stage_off_and_on(dataset, model_dir, tmp_path, flag, **stage_off):
     frame = next(iter(open_replay(dataset, "test")))
     no_gate = dataclasses.replace(read_model_config(model_dir).post, pothole_min_depression_m=0.0)
     off = Detector(model_dir, "fp32", post=dataclasses.replace(no_gate, **stage_off)).detect(frame)
-    on = Detector(model_dir, "fp32", post=no_gate).detect(frame)
+    on = Detector(model_dir, "fp32", post=dataclasses.replace(no_gate, **(on_changes or {}))).detect(frame)
     np.testing.assert_allclose([d["box"] for d in got], off.boxes, atol=1e-4)
     # neither stage changes the number of boxes, their labels or scores
     np.testing.assert_array_equal(off.labels, on.labels)
@@ -152,8 +153,36 @@ def test_no_pothole_gate_keeps_the_boxes_the_gate_drops(dataset, model_dir, tmp_
 
 
 def test_no_box_fusion_keeps_the_boxes_nms_kept(dataset, model_dir, tmp_path):
-    kept, fused = stage_off_and_on(dataset, model_dir, tmp_path, "--no-box-fusion", box_fusion=False)
+    # without fusion there is no cluster agreement either, so the scores are compared without it
+    kept, fused = stage_off_and_on(dataset, model_dir, tmp_path, "--no-box-fusion",
+                                   on_changes={"fusion_agreement_exponent": 0.0}, box_fusion=False)
     assert len(kept) and not np.allclose(kept.boxes, fused.boxes, atol=1e-4)
+
+
+def test_no_fusion_agreement_keeps_the_scores_and_the_same_boxes(dataset, model_dir, tmp_path):
+    from agopp.runtime.pipeline.detector import Detector
+    from agopp.runtime.sources.replay import open_replay
+
+    assert run("--replay", dataset, "--split", "test", "--model", model_dir, "--precision", "fp32",
+               "--no-fusion-agreement", "--jsonl", tmp_path / "off.jsonl") == 0
+    got = json.loads((tmp_path / "off.jsonl").read_text().splitlines()[0])["detections"]
+    frame = next(iter(open_replay(dataset, "test")))
+    post = Detector(model_dir, "fp32").post
+    assert post.fusion_agreement_exponent == 1.0
+    off = Detector(model_dir, "fp32", post=dataclasses.replace(post, fusion_agreement_exponent=0.0)).detect(frame)
+    on = Detector(model_dir, "fp32").detect(frame)
+    np.testing.assert_allclose([d["box"] for d in got], off.boxes, atol=1e-4)
+    np.testing.assert_allclose([d["score"] for d in got], off.scores, atol=5e-5)  # JSONL keeps 4 decimals
+    # the same boxes, each scored at most as before, some lower, and ranked by the new scores
+    assert len(on.boxes) == len(off.boxes) > 1
+    lower = 0
+    for box, label, score in zip(on.boxes, on.labels, on.scores):
+        j = int(np.argmin(np.abs(off.boxes - box).max(axis=1)))
+        np.testing.assert_allclose(off.boxes[j], box, atol=1e-6)
+        assert off.labels[j] == label and 0 < score <= off.scores[j] + 1e-7
+        lower += score < off.scores[j] - 1e-4
+    assert lower > 0
+    assert (np.diff(on.scores) <= 0).all() and (np.diff(off.scores) <= 0).all()
 
 
 def test_mirror_pass_runs_the_detector_with_its_second_pass(dataset, model_dir, tmp_path):
