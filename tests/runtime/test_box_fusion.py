@@ -52,12 +52,17 @@ def test_matches_the_reference(seed):
     assert n_fused > 20, "the scenes must have boxes to fuse"
 
 
-@pytest.mark.parametrize("seed", range(3))
-def test_agreement_matches_the_reference(seed):
-    rng = np.random.default_rng(50 + seed)
+def scored_scene(seed):
+    """candidate_clusters of 10 objects x 6 with random scores, and NMS's keep over them."""
+    rng = np.random.default_rng(seed)
     boxes, labels = candidate_clusters(rng, 10, 6)
     scores = rng.uniform(0.05, 1.0, len(boxes)).astype(np.float32)
-    keep = rotated_nms(boxes, scores, labels, 0.2, 1000, 64)
+    return boxes, scores, labels, rotated_nms(boxes, scores, labels, 0.2, 1000, 64)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_agreement_matches_the_reference(seed):
+    boxes, scores, labels, keep = scored_scene(50 + seed)
     for threshold in (0.0, 0.3, 0.5, 0.8):
         fused, agreement = fused_boxes_and_agreement(boxes, scores, labels, keep, threshold)
         np.testing.assert_array_equal(fused, fuse_suppressed(boxes, scores, labels, keep, threshold))
@@ -92,10 +97,7 @@ def test_agreement_by_hand():
 
 @pytest.mark.parametrize("seed", range(3))
 def test_baseline_numpy_twin_agrees(seed):
-    rng = np.random.default_rng(100 + seed)
-    boxes, labels = candidate_clusters(rng, 10, 6)
-    scores = rng.uniform(0.05, 1.0, len(boxes)).astype(np.float32)
-    keep = rotated_nms(boxes, scores, labels, 0.2, 1000, 64)
+    boxes, scores, labels, keep = scored_scene(100 + seed)
     cfg = ModelConfig(post=PostprocessConfig(box_fusion_iou=0.5))
     twin_boxes, twin_agreement = numpy_fuse_boxes(boxes, scores, labels, keep, cfg)
     fused, agreement = fused_boxes_and_agreement(boxes, scores, labels, keep, 0.5)
