@@ -37,7 +37,7 @@ from .pothole_heights import pothole_heights_from_points
 
 def kept_boxes_and_scores(boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray, pass_index: np.ndarray | None,
                           keep: np.ndarray, fusion_iou: float, fuse: bool,
-                          agreement_exponent: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+                          agreement_exponent: float) -> tuple[np.ndarray, np.ndarray]:
     """What follows NMS: the kept boxes (fused with the candidates they suppressed when `fuse`) and
     their scores (the mean of the passes' best when two passes were joined, pass_index not None;
     NMS's otherwise), each times its cluster's agreement ** agreement_exponent when `fuse` (0: as
